@@ -1,0 +1,126 @@
+"""Command-line interface: ``quadjax run | reproduce | demo``.
+
+Bad input ends with one line on stderr, ``quadjax: error: FILE: key: problem``, and exit status 2.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Monte-Carlo studies of a high-gain observer + sliding-mode controller for a quadrotor.",
+)
+
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override a key: --set observer.theta=4 (repeatable)."),
+]
+
+
+def _enable_compilation_cache() -> None:
+    """JAX's persistent compilation cache in a user folder (QUADJAX_CACHE_DIR to move it)."""
+    import jax
+
+    default = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "quadjax" / "jax"
+    cache_dir = Path(os.environ.get("QUADJAX_CACHE_DIR", default))
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return  # an unwritable cache only costs compile time
+    jax.config.update("jax_compilation_cache_dir", str(cache_dir))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def _fail(message: str) -> None:
+    typer.echo(f"quadjax: error: {message}", err=True)
+    raise typer.Exit(2)
+
+
+def _print_metrics(label: str, metrics: dict) -> None:
+    keys = [
+        "final_position_error", "final_yaw_error", "settling_time_position", "settling_time_yaw",
+        "position_rms_window", "estimation_rms_position", "peak_tilt", "peak_thrust",
+    ]  # fmt: skip
+    status = (
+        f"DIVERGED ({metrics['divergence_reason']} at t={metrics['divergence_time']:.2f} s)"
+        if metrics["diverged"]
+        else "ok"
+    )
+    typer.echo(f"{label}: {status}")
+    for key in keys:
+        value = metrics[key]
+        typer.echo(f"  {key:<24} {'n/a' if value is None else f'{value:.4g}'}")
+
+
+def _run_config(path: Path | None, overrides: list[str], out: Path, title: str) -> dict:
+    from .config import ConfigError, load_scenario
+    from .single_run import write_run
+
+    try:
+        config = load_scenario(path, overrides)
+    except ConfigError as exc:
+        _fail(str(exc))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        _fail(f"{out}: output folder is not writable ({exc.strerror})")
+    _enable_compilation_cache()
+    result = write_run(config, out, title=title)
+    _print_metrics(title, result["metrics"])
+    typer.echo(
+        f"  wrote {out}/trajectory.nc, metrics.json, config.yaml, {len(result['figures'])} figures"
+    )
+    return result
+
+
+@app.command()
+def run(
+    config: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    set_: SetOption = None,
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("results/run"),
+) -> None:
+    """Run one scenario; write trajectory.nc, metrics.json, config.yaml and figures."""
+    _run_config(config, set_ or [], out, title=config.stem)
+
+
+@app.command()
+def reproduce(
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("results/paper"),
+    set_: SetOption = None,
+) -> None:
+    """Reproduce the paper's section 6 (configs/paper.yaml) with and without sensor noise."""
+    from .config import shipped_config
+
+    paper = shipped_config("paper.yaml")
+    overrides = set_ or []
+    _run_config(paper, overrides, out, title="paper (noise 0.2)")
+    _run_config(
+        paper, [*overrides, "sensor.noise_std=0"], out / "noise_free", title="paper (noise-free)"
+    )
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("results/paper"),
+) -> None:
+    """The built-in default study: for now, the paper's reproduction."""
+    reproduce(out=out, set_=None)
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        typer.echo("quadjax: interrupted", err=True)
+        sys.exit(130)

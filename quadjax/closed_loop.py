@@ -1,0 +1,303 @@
+r"""The observer-based closed loop (paper section 5, eq. 25) as one compiled diffrax solve.
+
+Time is cut at the sensor samples $t_k = k/f_s$. Over each sample period the measurement noise
+$n_k$ is held, and the plant, the observer with its Riccati gain and the controller's dynamic
+extension are integrated together by diffrax with fixed steps ``dt`` that divide the period (or
+adaptively within the period). The noise never changes inside a solver step, so results do not
+depend on the step. At each sample the loop records what it needs (metrics, optionally the
+trajectory) and checks for divergence: a diverged trajectory is frozen at its last good state,
+flagged with its reason and time, and never produces a NaN that reaches another trajectory.
+
+Everything numeric (gains, parameters, initial conditions, noise key) is a traced argument;
+only the discrete choices in :class:`SimSpec` are static, so a study compiles once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from . import metrics as metrics_lib
+from .controller import ControllerGains, Switching, sliding_mode_control
+from .coordinates import canonical_in_domain, from_canonical, to_canonical
+from .observer import ObserverGains, ObserverState, initial_observer_state, observer_vector_field
+from .plant import OUTPUT_INDICES, QuadrotorParams, plant_vector_field
+from .reference import ReferenceKind, ReferenceParams, reference_derivatives
+
+Feedback = Literal["output", "state"]
+
+
+class _RK4(diffrax.AbstractERK):
+    """Classical 4th-order Runge-Kutta (fixed steps only: it has no embedded error estimate)."""
+
+    tableau = diffrax.ButcherTableau(
+        a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])),
+        b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]),
+        b_error=np.zeros(4),
+        c=np.array([0.5, 0.5, 1.0]),
+    )
+    interpolation_cls = diffrax.ThirdOrderHermitePolynomialInterpolation.from_k
+
+    def order(self, terms):
+        return 4
+
+
+SOLVERS = {
+    "euler": (diffrax.Euler, 1, False),
+    "heun": (diffrax.Heun, 2, True),
+    "bosh3": (diffrax.Bosh3, 3, True),
+    "rk4": (_RK4, 4, False),
+    "tsit5": (diffrax.Tsit5, 5, True),
+    "dopri5": (diffrax.Dopri5, 5, True),
+    "dopri8": (diffrax.Dopri8, 8, True),
+}  # name: (class, order, has an error estimate for adaptive steps)
+
+
+@dataclass(frozen=True)
+class SimSpec:
+    """Static settings of a simulation: changing any of them recompiles.
+
+    Built from a scenario file by :meth:`quadjax.config.ScenarioConfig.to_spec`, where the
+    defaults live.
+    """
+
+    t_final: float
+    dt: float
+    rate_hz: float
+    solver: str
+    rtol: float | None  # set (with atol) for adaptive steps inside each sample period
+    atol: float | None
+    switching: Switching
+    feedback: Feedback
+    reference: ReferenceKind
+    sample_and_hold: bool  # True: the sensor holds Y(t_k) + n_k; False: Y(t) + n_k
+    save_trajectory: bool
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.t_final * self.rate_hz)) + 1
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.period / self.dt))
+
+
+class Scenario(eqx.Module):
+    """Every numeric input of one closed-loop simulation (a PyTree: vmap and grad over it)."""
+
+    plant: QuadrotorParams  # the true vehicle
+    model: QuadrotorParams  # what the observer and controller believe
+    observer: ObserverGains
+    controller: ControllerGains
+    reference: ReferenceParams
+    noise_std: Float[Array, ""]  # std of the noise on x, y, z (m) and psi (rad)
+    X0: Float[Array, 12]  # true initial state
+    X_hat0: Float[Array, 12]  # initial estimate
+    metrics: metrics_lib.MetricSettings
+
+
+class ClosedLoopState(eqx.Module):
+    X: Float[Array, 12]  # true plant state
+    observer: ObserverState
+    thrust: Float[Array, 2]  # dynamic extension (u1, u1_dot), eq. (9)
+
+
+def initial_state(scenario: Scenario) -> ClosedLoopState:
+    """$X(0)$, $\\hat{\\mathcal Z}(0) = \\Phi(\\hat X_0)$, $P(0) = S_0^{-1} I$, $(u_1, \\dot u_1)(0) = (m g, 0)$ (model's hover)."""
+    model = scenario.model
+    return ClosedLoopState(
+        X=scenario.X0,
+        observer=initial_observer_state(to_canonical(scenario.X_hat0), scenario.observer),
+        thrust=jnp.stack([model.m * model.g, jnp.zeros_like(model.m)]),
+    )
+
+
+def controller_input_state(state: ClosedLoopState, spec: SimSpec):
+    """The state the controller acts on: $\\Phi^{-1}(\\hat{\\mathcal Z})$ (output feedback) or X (state feedback)."""
+    if spec.feedback == "state":
+        return state.X
+    return from_canonical(state.observer.Z_hat)[0]
+
+
+def control(t, state: ClosedLoopState, scenario: Scenario, spec: SimSpec):
+    """Reference at t and the controller's output for the current state."""
+    xi_ref, psi_ref = reference_derivatives(t, scenario.reference, spec.reference)
+    # Divisions by u1 are kept finite; a thrust under thrust_min is flagged at the next sample.
+    u1_floor = scenario.metrics.thrust_min
+    thrust = state.thrust.at[0].set(jnp.maximum(state.thrust[0], u1_floor))
+    out = sliding_mode_control(
+        controller_input_state(state, spec),
+        thrust,
+        xi_ref,
+        psi_ref,
+        scenario.controller,
+        scenario.model,
+        spec.switching,
+    )
+    return out, xi_ref, psi_ref
+
+
+def closed_loop_vector_field(t, state: ClosedLoopState, args) -> ClosedLoopState:
+    r"""The augmented system of eq. (25) plus the dynamic extension (9), with a held measurement.
+
+    ``args = (scenario, held_output, noise, spec)``; the observer sees
+    $Y(t) + n_k$ (or the held $Y(t_k) + n_k$ with ``sample_and_hold``).
+    """
+    scenario, held_output, noise, spec = args
+    out, _, _ = control(t, state, scenario, spec)
+    y = held_output if spec.sample_and_hold else state.X[jnp.array(OUTPUT_INDICES)] + noise
+    return ClosedLoopState(
+        X=plant_vector_field(state.X, out.u, scenario.plant),
+        observer=observer_vector_field(state.observer, out.u, y, scenario.observer, scenario.model),
+        thrust=jnp.stack([state.thrust[1], out.u1_ddot]),
+    )
+
+
+def _integrate_period(state, t0, scenario, held_output, noise, spec: SimSpec):
+    solver_cls, _, adaptive_capable = SOLVERS[spec.solver]
+    if spec.rtol is None:
+        controller, max_steps = diffrax.ConstantStepSize(), spec.substeps + 2
+    else:
+        if not adaptive_capable:
+            raise ValueError(f"solver {spec.solver!r} has no error estimate for adaptive steps")
+        controller, max_steps = diffrax.PIDController(rtol=spec.rtol, atol=spec.atol), 4096
+    solution = diffrax.diffeqsolve(
+        diffrax.ODETerm(closed_loop_vector_field),
+        solver_cls(),
+        t0=t0,
+        t1=t0 + spec.period,
+        dt0=spec.dt,
+        y0=state,
+        args=(scenario, held_output, noise, spec),
+        saveat=diffrax.SaveAt(t1=True),
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        throw=False,
+    )
+    final = jax.tree.map(lambda leaf: leaf[-1], solution.ys)
+    return final, solution.result == diffrax.RESULTS.successful
+
+
+def _state_is_finite(state: ClosedLoopState):
+    leaves = jax.tree.leaves(state)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
+
+
+def _state_max_abs(state: ClosedLoopState):
+    leaves = jax.tree.leaves(state)
+    return jnp.max(jnp.stack([jnp.max(jnp.abs(leaf)) for leaf in leaves]))
+
+
+def _divergence_reason(state, solver_ok, scenario: Scenario, spec: SimSpec):
+    """Index into ``metrics.DIVERGENCE_REASONS`` of the first fault found (0: none)."""
+    settings = scenario.metrics
+    finite = _state_is_finite(state)
+    faults = [
+        ~finite,
+        _state_max_abs(state) > settings.state_bound,
+        jnp.max(jnp.abs(state.X[6:8])) > settings.tilt_limit,
+        state.thrust[0] < settings.thrust_min,
+        (~canonical_in_domain(state.observer.Z_hat))
+        if spec.feedback == "output"
+        else jnp.asarray(False),
+        ~solver_ok,
+    ]
+    reason = jnp.asarray(0)
+    for index in reversed(range(len(faults))):
+        reason = jnp.where(faults[index], index + 1, reason)
+    return reason
+
+
+class SimulationResult(eqx.Module):
+    metrics: dict[str, Array]
+    final_state: ClosedLoopState  # state at t_final (the last good state if diverged)
+    trajectory: dict[str, Array] | None  # per-sample records when spec.save_trajectory
+
+
+def simulate(scenario: Scenario, key: PRNGKeyArray, spec: SimSpec) -> SimulationResult:
+    """Run one closed-loop trajectory. Pure; jit with ``spec`` static, vmap over the rest."""
+    dtype = scenario.X0.dtype
+    period = spec.period
+    noise = scenario.noise_std * jax.random.normal(key, (spec.n_samples, 4), dtype)
+    state0 = initial_state(scenario)
+    hover_thrust = scenario.model.m * scenario.model.g
+
+    def at_sample(carry, k, noise_k):
+        """Check, measure and record at t_k; return the (masked) state to integrate from."""
+        state, alive, reason, t_div, solver_ok, acc = carry
+        t = k * period
+        held_output = state.X[jnp.array(OUTPUT_INDICES)] + noise_k
+        new_reason = _divergence_reason(state, solver_ok, scenario, spec)
+        just_diverged = alive & (new_reason > 0)
+        reason = jnp.where(just_diverged, new_reason, reason)
+        t_div = jnp.where(just_diverged, t, t_div)
+        alive = alive & ~just_diverged
+        # A diverged trajectory continues from its initial state, masked out, so that no NaN
+        # or inf enters the computation (nor its gradient).
+        safe_state = jax.tree.map(lambda a, b: jnp.where(alive, a, b), state, state0)
+        out, xi_ref, psi_ref = control(t, safe_state, scenario, spec)
+        X_hat = from_canonical(safe_state.observer.Z_hat)[0]
+        sample = metrics_lib.Sample(
+            t=t, X=safe_state.X, X_hat=X_hat, u=out.u,
+            xi_ref=xi_ref[0], psi_ref=psi_ref[0], hover_thrust=hover_thrust,
+        )  # fmt: skip
+        new_acc = metrics_lib.update(acc, sample, scenario.metrics, period)
+        acc = jax.tree.map(lambda a, b: jnp.where(alive, a, b), new_acc, acc)
+        record = None
+        if spec.save_trajectory:
+            nan = jnp.asarray(jnp.nan, dtype)
+            record = jax.tree.map(
+                lambda v: jnp.where(alive, v, nan),
+                {
+                    "X": safe_state.X,
+                    "X_hat": X_hat,
+                    "u": out.u,
+                    "sigma": out.sigma,
+                    "y_meas": held_output,
+                    "reference": jnp.concatenate([xi_ref[0], psi_ref[:1]]),
+                },
+            )
+        return (state, alive, reason, t_div, solver_ok, acc), safe_state, held_output, record
+
+    def interval(carry, inputs):
+        k, noise_k = inputs
+        carry, safe_state, held_output, record = at_sample(carry, k, noise_k)
+        state, alive, reason, t_div, _, acc = carry
+        next_state, ok = _integrate_period(
+            safe_state, k * period, scenario, held_output, noise_k, spec
+        )
+        state = jax.tree.map(lambda a, b: jnp.where(alive, a, b), next_state, state)
+        return (state, alive, reason, t_div, ok, acc), record
+
+    carry = (
+        state0,
+        jnp.asarray(True),
+        jnp.asarray(0),
+        jnp.asarray(jnp.nan, dtype),
+        jnp.asarray(True),
+        metrics_lib.init(dtype),
+    )
+    last = spec.n_samples - 1
+    carry, records = jax.lax.scan(interval, carry, (jnp.arange(last, dtype=dtype), noise[:last]))
+    carry, _, _, last_record = at_sample(carry, jnp.asarray(last, dtype), noise[last])
+    final_state, alive, reason, t_div, _, acc = carry
+    if spec.save_trajectory:
+        records = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last_record)
+    values = metrics_lib.finalize(
+        acc, ~alive, reason, t_div, spec.t_final, scenario.metrics, period
+    )
+    return SimulationResult(metrics=values, final_state=final_state, trajectory=records)
+
+
+simulate_jit = jax.jit(simulate, static_argnames="spec")

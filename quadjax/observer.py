@@ -1,0 +1,91 @@
+r"""High-gain observer (eq. 7) with its Riccati gain equation (eq. 8, integrated as $P = S^{-1}$).
+
+With $P = S^{-1}$ the differential Lyapunov equation (8)
+$\dot S = -\Theta S - A^T(u) S - S A(u) + C^T C$ is equivalent to the Riccati equation
+$$\dot P = \Theta P + A(u) P + P A^T(u) - P C^T C P,$$
+and the observer gain $S^{-1} C^T = P C^T$ is the first column of each block of $P$: no linear
+solve is needed at run time.
+
+$S$ is block-diagonal. Because $A_1(u) = A_2(u)$, $A_3 = A_4$, all $C_i$ are alike and
+$S(0) = s I$, the blocks for x and y are equal for all time, and so are those for z and psi;
+we integrate one lateral 4x4 block and one vertical 2x2 block.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .coordinates import (
+    LATERAL_BLOCKS,
+    VERTICAL_BLOCKS,
+    canonical_vector_field,
+    lateral_block_matrix,
+    vertical_block_matrix,
+)
+from .plant import QuadrotorParams
+
+
+class ObserverGains(eqx.Module):
+    theta: Float[Array, ""]  # high-gain parameter Theta > 0 of eq. (8)
+    S0: Float[Array, ""]  # S(0) = S0 * I, S0 > 0
+
+
+class ObserverState(eqx.Module):
+    Z_hat: Float[Array, 12]  # estimate in canonical coordinates
+    P_lateral: Float[Array, "4 4"]  # P = S^{-1} block shared by x and y
+    P_vertical: Float[Array, "2 2"]  # P = S^{-1} block shared by z and psi
+
+
+def initial_observer_state(Z_hat0: Float[Array, 12], gains: ObserverGains) -> ObserverState:
+    """Observer state at t = 0: the estimate and $P(0) = S(0)^{-1} = I / S_0$."""
+    return ObserverState(
+        Z_hat=Z_hat0,
+        P_lateral=jnp.eye(4, dtype=Z_hat0.dtype) / gains.S0,
+        P_vertical=jnp.eye(2, dtype=Z_hat0.dtype) / gains.S0,
+    )
+
+
+def riccati_rhs(P: Float[Array, "n n"], A: Float[Array, "n n"], theta) -> Float[Array, "n n"]:
+    r"""$\dot P = \Theta P + A P + P A^T - P C^T C P$ with $C = [1, 0, \ldots, 0]$ (eq. 8 in $P = S^{-1}$).
+
+    Equivalent to eq. (8): $\dot P = -P \dot S P$. The right-hand side is returned exactly
+    symmetric: the $\Theta P$ term would otherwise amplify round-off asymmetry of $P$ like
+    $e^{\Theta t}$ (the antisymmetric part of the unsymmetrised equation is unstable).
+    """
+    rhs = theta * P + A @ P + P @ A.T - jnp.outer(P[:, 0], P[0, :])
+    return 0.5 * (rhs + rhs.T)
+
+
+def observer_gain(P: Float[Array, "n n"]) -> Float[Array, " n"]:
+    r"""Observer gain $S^{-1} C^T = P C^T$ of one block: the first column of $P$."""
+    return P[:, 0]
+
+
+def observer_vector_field(
+    state: ObserverState,
+    u: Float[Array, 4],
+    y: Float[Array, 4],
+    gains: ObserverGains,
+    model: QuadrotorParams,
+) -> ObserverState:
+    r"""Observer (eq. 7, output equation $Y = C\mathcal Z$ per erratum g) and its gain (eq. 8).
+
+    $$\dot{\hat{\mathcal Z}} = A(u)\hat{\mathcal Z} + \varphi(\hat{\mathcal Z}, u)
+      - S^{-1} C^T (C\hat{\mathcal Z} - Y).$$
+    """
+    Z_hat = state.Z_hat
+    gain_lateral = observer_gain(state.P_lateral)
+    gain_vertical = observer_gain(state.P_vertical)
+    blocks = LATERAL_BLOCKS + VERTICAL_BLOCKS
+    gains_per_block = (gain_lateral, gain_lateral, gain_vertical, gain_vertical)
+    correction = jnp.concatenate(
+        [g * (Z_hat[blk][0] - y_i) for blk, g, y_i in zip(blocks, gains_per_block, y)]
+    )
+    Z_hat_dot = canonical_vector_field(Z_hat, u, model) - correction
+    return ObserverState(
+        Z_hat=Z_hat_dot,
+        P_lateral=riccati_rhs(state.P_lateral, lateral_block_matrix(u[0], model), gains.theta),
+        P_vertical=riccati_rhs(state.P_vertical, vertical_block_matrix(), gains.theta),
+    )

@@ -1,0 +1,41 @@
+"""Shared test helpers."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import quadjax
+
+STATE_SCALES = np.array([3, 3, 3, 2, 2, 2, 0.6, 0.6, 3, 1.5, 1.5, 1.5])
+
+
+def random_states(seed: int, n: int, scale=STATE_SCALES):
+    """States with |phi|, |theta| < 0.6 rad and moderate rates (inside Phi's domain)."""
+    rng = np.random.default_rng(seed)
+    return jnp.asarray(rng.uniform(-1, 1, size=(n, 12)) * scale)
+
+
+def random_inputs(seed: int, n: int):
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(-0.05, 0.05, size=(n, 4))
+    u[:, 0] = rng.uniform(2.0, 9.0, size=n)
+    return jnp.asarray(u)
+
+
+def config(*overrides: str):
+    """The paper's scenario with ``dotted.key=value`` overrides."""
+    return quadjax.load_scenario(None, list(overrides))
+
+
+def run(cfg, seed=0, save=False, **spec_changes):
+    spec = dataclasses.replace(cfg.to_spec(save_trajectory=save), **spec_changes)
+    return quadjax.simulate_jit(cfg.to_scenario(), jax.random.key(seed), spec)
+
+
+def tree_allclose(a, b, rtol=1e-10, atol=1e-12):
+    leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(leaves_a) == len(leaves_b) and all(
+        np.allclose(x, y, rtol=rtol, atol=atol, equal_nan=True) for x, y in zip(leaves_a, leaves_b)
+    )
