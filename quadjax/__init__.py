@@ -4,11 +4,16 @@ Implements Guisser & Medromi, "A High Gain Observer and Sliding Mode Controller 
 Autonomous Quadrotor Helicopter", with the corrections listed in the README.
 
 64-bit floats are the default; set ``QUADJAX_X64=0`` before importing to compute in 32 bits.
+Importing quadjax sets ``EQX_ON_ERROR=nan`` unless it is already set.
 """
 
 import os
 
-import jax
+# Our own divergence detection replaces equinox's runtime checks; without their host
+# callbacks the compiled programs can also be kept in JAX's persistent compilation cache.
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", os.environ.get("QUADJAX_X64", "1") != "0")
 

@@ -39,6 +39,12 @@ def _enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+@app.callback()
+def _setup() -> None:
+    # Before anything compiles: JAX reads the cache settings at its first compilation.
+    _enable_compilation_cache()
+
+
 def _fail(message: str) -> None:
     typer.echo(f"quadjax: error: {message}", err=True)
     raise typer.Exit(2)
@@ -75,7 +81,6 @@ def _run_config(path: Path | None, overrides: list[str], out: Path, title: str) 
         probe.unlink()
     except OSError as exc:
         _fail(f"{out}: output folder is not writable ({exc.strerror})")
-    _enable_compilation_cache()
     result = write_run(config, out, title=title)
     _print_metrics(title, result["metrics"])
     typer.echo(
@@ -116,6 +121,104 @@ def demo(
 ) -> None:
     """The built-in default study: for now, the paper's reproduction."""
     reproduce(out=out, set_=None)
+
+
+@app.command()
+def sweep(
+    study: Annotated[Path, typer.Argument(help="Study YAML file.")],
+    set_: SetOption = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Output folder (default results/<name>).")
+    ] = None,
+    chunk_size: Annotated[int, typer.Option(min=1, help="Trajectories per compiled batch.")] = 1024,
+    force: Annotated[
+        bool, typer.Option("--force", help="Start over in an existing folder.")
+    ] = False,
+    spmd: Annotated[
+        bool, typer.Option("--spmd", help="One program sharded over the devices (not bitwise).")
+    ] = False,
+    coordinator: Annotated[
+        str | None, typer.Option(help="host:port of process 0, for a multi-process run.")
+    ] = None,
+    num_processes: Annotated[int | None, typer.Option(min=1)] = None,
+    process_id: Annotated[int | None, typer.Option(min=0)] = None,
+) -> None:
+    """Run a Monte-Carlo study; resume it if OUT already holds part of it."""
+    from .config import ConfigError
+    from .store import StoreError
+    from .study import load_study
+
+    try:
+        spec = load_study(study, set_ or [])
+    except ConfigError as exc:
+        _fail(str(exc))
+    if coordinator is not None or num_processes is not None:
+        _start_distributed(coordinator, num_processes, process_id)
+    from .sweep import run_sweep, success_by_axis
+
+    out = out or Path("results") / spec.config.name
+    try:
+        report = run_sweep(spec, out, chunk_size=chunk_size, force=force, spmd=spmd)
+    except StoreError as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        typer.echo(
+            f"quadjax: interrupted; finished chunks are kept in {out}/parts, "
+            "rerun the same command to resume",
+            err=True,
+        )
+        raise typer.Exit(130) from None
+    rate = report.computed / report.wall_time_s if report.computed else float("nan")
+    typer.echo(
+        f"{spec.config.name}: {report.n_trajectories} trajectories "
+        f"({report.computed} computed now, {rate:.1f} traj/s)"
+    )
+    if report.dataset_path is not None:
+        import xarray as xr
+
+        with xr.open_zarr(report.dataset_path) as ds:
+            for line in success_by_axis(ds, spec):
+                typer.echo(line)
+        typer.echo(f"wrote {report.dataset_path}, {out}/summary.csv, {out}/study.yaml")
+
+
+def _start_distributed(coordinator, num_processes, process_id) -> None:
+    import jax
+
+    if os.environ.get("JAX_PLATFORMS", "cpu") == "cpu" or jax.default_backend() == "cpu":
+        # Collectives across CPU processes (used only for the final barrier).
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(
+        coordinator_address=coordinator, num_processes=num_processes, process_id=process_id
+    )
+
+
+@app.command()
+def validate(
+    path: Annotated[Path, typer.Argument(help="Study or scenario YAML file.")],
+    set_: SetOption = None,
+) -> None:
+    """Check a study (or scenario) file without running it."""
+    from .config import ConfigError, load_scenario, read_yaml
+    from .study import StudyConfig, load_study
+
+    try:
+        data = read_yaml(path)
+        is_study = isinstance(data, dict) and bool(
+            set(data) & (set(StudyConfig.model_fields) - {"seed"})
+        )
+        if is_study:
+            spec = load_study(path, set_ or [])
+            shape = " x ".join(f"{d.name}[{d.size}]" for d in spec.dimensions) or "1 point"
+            typer.echo(
+                f"{path}: ok: study {spec.config.name!r}, {shape} x {spec.config.n_seeds} seeds "
+                f"= {spec.n_trajectories} trajectories"
+            )
+        else:
+            load_scenario(path, set_ or [])
+            typer.echo(f"{path}: ok: scenario")
+    except ConfigError as exc:
+        _fail(str(exc))
 
 
 def main() -> None:

@@ -28,7 +28,7 @@ from . import metrics as metrics_lib
 from .controller import ControllerGains, Switching, sliding_mode_control
 from .coordinates import canonical_in_domain, from_canonical, to_canonical
 from .observer import ObserverGains, ObserverState, initial_observer_state, observer_vector_field
-from .plant import OUTPUT_INDICES, QuadrotorParams, plant_vector_field
+from .plant import OUTPUT_INDICES, Disturbance, QuadrotorParams, plant_vector_field
 from .reference import ReferenceKind, ReferenceParams, reference_derivatives
 
 Feedback = Literal["output", "state"]
@@ -98,19 +98,20 @@ class Scenario(eqx.Module):
 
     plant: QuadrotorParams  # the true vehicle
     model: QuadrotorParams  # what the observer and controller believe
+    disturbance: Disturbance  # acts on the true vehicle only
     observer: ObserverGains
     controller: ControllerGains
     reference: ReferenceParams
     noise_std: Float[Array, ""]  # std of the noise on x, y, z (m) and psi (rad)
-    X0: Float[Array, 12]  # true initial state
-    X_hat0: Float[Array, 12]  # initial estimate
+    X0: Float[Array, "12"]  # true initial state
+    X_hat0: Float[Array, "12"]  # initial estimate
     metrics: metrics_lib.MetricSettings
 
 
 class ClosedLoopState(eqx.Module):
-    X: Float[Array, 12]  # true plant state
+    X: Float[Array, "12"]  # true plant state
     observer: ObserverState
-    thrust: Float[Array, 2]  # dynamic extension (u1, u1_dot), eq. (9)
+    thrust: Float[Array, "2"]  # dynamic extension (u1, u1_dot), eq. (9)
 
 
 def initial_state(scenario: Scenario) -> ClosedLoopState:
@@ -158,7 +159,7 @@ def closed_loop_vector_field(t, state: ClosedLoopState, args) -> ClosedLoopState
     out, _, _ = control(t, state, scenario, spec)
     y = held_output if spec.sample_and_hold else state.X[jnp.array(OUTPUT_INDICES)] + noise
     return ClosedLoopState(
-        X=plant_vector_field(state.X, out.u, scenario.plant),
+        X=plant_vector_field(state.X, out.u, scenario.plant, scenario.disturbance),
         observer=observer_vector_field(state.observer, out.u, y, scenario.observer, scenario.model),
         thrust=jnp.stack([state.thrust[1], out.u1_ddot]),
     )
@@ -295,7 +296,7 @@ def simulate(scenario: Scenario, key: PRNGKeyArray, spec: SimSpec) -> Simulation
     if spec.save_trajectory:
         records = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last_record)
     values = metrics_lib.finalize(
-        acc, ~alive, reason, t_div, spec.t_final, scenario.metrics, period
+        acc, ~alive, reason, t_div, spec.t_final, scenario.metrics, period, scenario.noise_std
     )
     return SimulationResult(metrics=values, final_state=final_state, trajectory=records)
 

@@ -20,13 +20,20 @@ from typing import Annotated, Any, Literal
 import jax.numpy as jnp
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from .closed_loop import SOLVERS, Scenario, SimSpec
 from .controller import ControllerGains, is_hurwitz_cubic, lambdas_from_poles
 from .metrics import MetricSettings
 from .observer import ObserverGains
-from .plant import QuadrotorParams
+from .plant import Disturbance, QuadrotorParams
 from .reference import ReferenceParams
 
 
@@ -85,6 +92,14 @@ class ControllerConfig(_Section):
     switching: Literal["sign", "tanh", "sat"] = "tanh"
     k0: Positive = 10.0
     feedback: Literal["output", "state"] = "output"
+
+    @field_validator("poles_xi", mode="before")
+    @classmethod
+    def _triple_pole(cls, value):
+        """A single number p means the triple pole (p, p, p)."""
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return [float(value)] * 3
+        return value
 
     @model_validator(mode="after")
     def _gains_given_once(self):
@@ -152,6 +167,17 @@ class SimConfig(_Section):
         return self
 
 
+class DisturbanceConfig(_Section):
+    """Constant force (inertial frame, N) and torque (N m) on the true plant: wind, payload."""
+
+    force_x: float = 0.0
+    force_y: float = 0.0
+    force_z: float = 0.0
+    torque_phi: float = 0.0
+    torque_theta: float = 0.0
+    torque_psi: float = 0.0
+
+
 class MetricsConfig(_Section):
     transient: NonNegative = 5.0
     position_band: Positive = 0.1
@@ -159,11 +185,20 @@ class MetricsConfig(_Section):
     tilt_limit: Annotated[float, Field(gt=0, lt=math.pi / 2)] = math.radians(80)
     thrust_min_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.01  # of the model's hover thrust
     state_bound: Positive = 1e6
+    # success: RMS errors over the final window <= tol + noise_factor * sensor.noise_std
+    position_tol: Positive = 0.05
+    position_noise_factor: NonNegative = 0.5
+    yaw_tol: Positive = 0.02
+    yaw_noise_factor: NonNegative = 0.25
+    estimation_tol: Positive = 0.05
+    estimation_noise_factor: NonNegative = 0.75
+    tilt_max: Annotated[float, Field(gt=0, lt=math.pi / 2)] = math.radians(60)
 
 
 class ScenarioConfig(_Section):
     plant: PlantConfig = PlantConfig()
     model: ModelConfig = ModelConfig()
+    disturbance: DisturbanceConfig = DisturbanceConfig()
     observer: ObserverConfig = ObserverConfig()
     controller: ControllerConfig = ControllerConfig()
     reference: ReferenceConfig = ReferenceConfig()
@@ -202,16 +237,22 @@ class ScenarioConfig(_Section):
         given = {k: v for k, v in self.model.model_dump().items() if v is not None}
         return plant | given
 
-    def to_scenario(self) -> Scenario:
+    def to_scenario(self, array=jnp.asarray) -> Scenario:
+        """The core's PyTree; ``array=np.asarray`` builds it on the host (for stacking)."""
+
         def arr(value):
-            return jnp.asarray(value, dtype=float)
+            return array(value, dtype=float)
 
         lambda_xi, lambda_psi = self.controller.surface_coefficients()
         model = self.model_params()
-        ref = self.reference
+        ref, dist = self.reference, self.disturbance
         return Scenario(
             plant=QuadrotorParams(**{k: arr(v) for k, v in self.plant.model_dump().items()}),
             model=QuadrotorParams(**{k: arr(v) for k, v in model.items()}),
+            disturbance=Disturbance(
+                force=arr([dist.force_x, dist.force_y, dist.force_z]),
+                torque=arr([dist.torque_phi, dist.torque_theta, dist.torque_psi]),
+            ),
             observer=ObserverGains(theta=arr(self.observer.theta), S0=arr(self.observer.S0)),
             controller=ControllerGains(
                 k_xi=arr(self.controller.k_xi),
@@ -232,12 +273,12 @@ class ScenarioConfig(_Section):
             X0=arr(self.initial.X0),
             X_hat0=arr(self.initial.X_hat0),
             metrics=MetricSettings(
-                transient=arr(self.metrics.transient),
-                position_band=arr(self.metrics.position_band),
-                yaw_band=arr(self.metrics.yaw_band),
-                tilt_limit=arr(self.metrics.tilt_limit),
                 thrust_min=arr(self.metrics.thrust_min_fraction * model["m"] * model["g"]),
-                state_bound=arr(self.metrics.state_bound),
+                **{
+                    k: arr(v)
+                    for k, v in self.metrics.model_dump().items()
+                    if k != "thrust_min_fraction"
+                },
             ),
         )
 

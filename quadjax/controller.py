@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .plant import QuadrotorParams, thrust_direction
+from .small_linalg import dot
 
 Switching = Literal["sign", "tanh", "sat"]
 
@@ -21,12 +22,12 @@ Switching = Literal["sign", "tanh", "sat"]
 class ControllerGains(eqx.Module):
     k_xi: Float[Array, ""]  # switching gain of the position surfaces (eq. 21)
     k_psi: Float[Array, ""]  # switching gain of the yaw surface (eq. 22)
-    lambda_xi: Float[Array, 3]  # (lambda1, lambda2, lambda3): p^3 + l3 p^2 + l2 p + l1 Hurwitz
+    lambda_xi: Float[Array, "3"]  # (lambda1, lambda2, lambda3): p^3 + l3 p^2 + l2 p + l1 Hurwitz
     lambda_psi: Float[Array, ""]  # lambda4 > 0
     k0: Float[Array, ""]  # slope of tanh(k0 s) / inverse boundary layer of sat(k0 s)
 
 
-def lambdas_from_poles(poles_xi: Float[Array, 3], pole_psi: Float[Array, ""]):
+def lambdas_from_poles(poles_xi: Float[Array, "3"], pole_psi: Float[Array, ""]):
     r"""Surface coefficients from the (real, negative) poles of the sliding dynamics.
 
     $p^3 + \lambda_3 p^2 + \lambda_2 p + \lambda_1 = \prod_i (p - p_i)$ and
@@ -62,7 +63,7 @@ def thrust_direction_partials(phi, theta):
     return w_theta, w_phi
 
 
-def position_jerk(X: Float[Array, 12], u1, u1_dot, model: QuadrotorParams):
+def position_jerk(X: Float[Array, "12"], u1, u1_dot, model: QuadrotorParams):
     r"""$\xi^{(3)} = \dot w\,u_1/m + w\,\dot u_1/m$, eq. (11), with $\dot w = w_\theta\dot\theta + w_\phi\dot\phi$."""
     phi, theta, phi_dot, theta_dot = X[6], X[7], X[9], X[10]
     w_theta, w_phi = thrust_direction_partials(phi, theta)
@@ -70,7 +71,7 @@ def position_jerk(X: Float[Array, 12], u1, u1_dot, model: QuadrotorParams):
     return (w_dot * u1 + thrust_direction(phi, theta) * u1_dot) / model.m
 
 
-def snap_coefficients(X: Float[Array, 12], u1, model: QuadrotorParams):
+def snap_coefficients(X: Float[Array, "12"], u1, model: QuadrotorParams):
     r"""$\beta(X, u_1)$, $\alpha_1(X)$, $\alpha_2(X)$ of eq. (12), corrected (errata b, c).
 
     $\xi^{(4)} = \beta\,[\bar u_1, \ddot\theta, \ddot\phi]^T + \alpha_1 u_1 + \alpha_2 \dot u_1$ with
@@ -93,7 +94,7 @@ def snap_coefficients(X: Float[Array, 12], u1, model: QuadrotorParams):
     return beta, alpha1, alpha2
 
 
-def solve_snap_equation(X: Float[Array, 12], u1, rhs: Float[Array, 3], model: QuadrotorParams):
+def solve_snap_equation(X: Float[Array, "12"], u1, rhs: Float[Array, "3"], model: QuadrotorParams):
     r"""$[\bar u_1, \ddot\theta_c, \ddot\phi_c] = \beta^{-1}(X, u_1)\,r$ in closed form.
 
     The columns $w$, $w_\theta$, $w_\phi$ of $m\beta$ are orthogonal with norms 1, 1 and
@@ -104,11 +105,11 @@ def solve_snap_equation(X: Float[Array, 12], u1, rhs: Float[Array, 3], model: Qu
     w = thrust_direction(phi, theta)
     w_theta, w_phi = thrust_direction_partials(phi, theta)
     return model.m * jnp.stack(
-        [w @ rhs, (w_theta @ rhs) / u1, (w_phi @ rhs) / (u1 * jnp.cos(theta) ** 2)]
+        [dot(w, rhs), dot(w_theta, rhs) / u1, dot(w_phi, rhs) / (u1 * jnp.cos(theta) ** 2)]
     )
 
 
-def tracking_errors(X: Float[Array, 12], u1, u1_dot, xi_ref, psi_ref, model: QuadrotorParams):
+def tracking_errors(X: Float[Array, "12"], u1, u1_dot, xi_ref, psi_ref, model: QuadrotorParams):
     r"""Position errors $(\varepsilon, \dot\varepsilon, \ddot\varepsilon, \dddot\varepsilon)$ (4, 3) and yaw $(\varepsilon_\psi, \dot\varepsilon_\psi)$.
 
     ``xi_ref`` holds $\xi_d$ and its derivatives up to order 4 (shape 5 x 3), ``psi_ref`` holds
@@ -121,7 +122,7 @@ def tracking_errors(X: Float[Array, 12], u1, u1_dot, xi_ref, psi_ref, model: Qua
     return eps_xi, eps_psi
 
 
-def sliding_surfaces(eps_xi, eps_psi, gains: ControllerGains) -> Float[Array, 4]:
+def sliding_surfaces(eps_xi, eps_psi, gains: ControllerGains) -> Float[Array, "4"]:
     r"""$\sigma = (\sigma_x, \sigma_y, \sigma_z, \sigma_\psi)$, eqs. (13)-(14), corrected (erratum e).
 
     $\sigma_\xi = \dddot\varepsilon_\xi + \lambda_3\ddot\varepsilon_\xi + \lambda_2\dot\varepsilon_\xi
@@ -135,16 +136,16 @@ def sliding_surfaces(eps_xi, eps_psi, gains: ControllerGains) -> Float[Array, 4]
 
 
 class ControlOutput(eqx.Module):
-    u: Float[Array, 4]  # applied inputs (T, tau_phi, tau_theta, tau_psi)
+    u: Float[Array, "4"]  # applied inputs (T, tau_phi, tau_theta, tau_psi)
     u1_ddot: Float[Array, ""]  # thrust second derivative, drives the dynamic extension (eq. 9)
-    sigma: Float[Array, 4]  # sliding surfaces (x, y, z, psi)
+    sigma: Float[Array, "4"]  # sliding surfaces (x, y, z, psi)
 
 
 def sliding_mode_control(
-    X: Float[Array, 12],
-    thrust: Float[Array, 2],
+    X: Float[Array, "12"],
+    thrust: Float[Array, "2"],
     xi_ref: Float[Array, "5 3"],
-    psi_ref: Float[Array, 3],
+    psi_ref: Float[Array, "3"],
     gains: ControllerGains,
     model: QuadrotorParams,
     switching: Switching,

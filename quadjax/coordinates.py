@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from .plant import QuadrotorParams
+from .small_linalg import matvec
 
 LATERAL_BLOCKS = (slice(0, 4), slice(4, 8))
 VERTICAL_BLOCKS = (slice(8, 10), slice(10, 12))
@@ -25,7 +26,7 @@ MEASURED_CANONICAL_INDICES = (0, 4, 8, 10)  # C Z = (Z11, Z21, Z31, Z41) = (x, y
 MAX_INVERTIBLE_ANGLE = 0.4999 * jnp.pi
 
 
-def to_canonical(X: Float[Array, 12]) -> Float[Array, 12]:
+def to_canonical(X: Float[Array, "12"]) -> Float[Array, "12"]:
     r"""$\mathcal Z = \Phi(X)$ (section 3).
 
     $\mathcal Z_1 = (x, \dot x, s_\theta, \dot\theta c_\theta)$,
@@ -44,7 +45,7 @@ def to_canonical(X: Float[Array, 12]) -> Float[Array, 12]:
     )  # fmt: skip
 
 
-def canonical_in_domain(Z: Float[Array, 12]) -> Bool[Array, ""]:
+def canonical_in_domain(Z: Float[Array, "12"]) -> Bool[Array, ""]:
     r"""Whether $\Phi^{-1}$ is defined at $\mathcal Z$ (erratum h).
 
     $\Phi^{-1}$ needs $|\theta|, |\phi| < \pi/2$, i.e. $\mathcal Z_{13}^2 + \mathcal Z_{23}^2 < 1$;
@@ -56,7 +57,7 @@ def canonical_in_domain(Z: Float[Array, 12]) -> Bool[Array, ""]:
     return (jnp.abs(sin_theta) <= s_max) & (jnp.abs(Z[6]) <= s_max * cos_theta)
 
 
-def from_canonical(Z: Float[Array, 12]) -> tuple[Float[Array, 12], Bool[Array, ""]]:
+def from_canonical(Z: Float[Array, "12"]) -> tuple[Float[Array, "12"], Bool[Array, ""]]:
     r"""$X = \Phi^{-1}(\mathcal Z)$ (section 3), guarded (erratum h).
 
     $\theta = \arcsin \mathcal Z_{13}$, $\phi = \arcsin(-\mathcal Z_{23}/c_\theta)$,
@@ -120,8 +121,8 @@ def output_matrix() -> Float[Array, "4 12"]:
 
 
 def canonical_nonlinearity(
-    Z: Float[Array, 12], u: Float[Array, 4], model: QuadrotorParams
-) -> Float[Array, 12]:
+    Z: Float[Array, "12"], u: Float[Array, "4"], model: QuadrotorParams
+) -> Float[Array, "12"]:
     r"""$\varphi(\mathcal Z, u)$ of eqs. (3)-(6); nonzero only in the last row of each block.
 
     $$\varphi_{14} = \ddot\theta c_\theta - \dot\theta^2 s_\theta,\quad
@@ -152,12 +153,12 @@ def canonical_nonlinearity(
 
 
 def canonical_vector_field(
-    Z: Float[Array, 12], u: Float[Array, 4], model: QuadrotorParams
-) -> Float[Array, 12]:
+    Z: Float[Array, "12"], u: Float[Array, "4"], model: QuadrotorParams
+) -> Float[Array, "12"]:
     r"""$\dot{\mathcal Z} = A(u)\mathcal Z + \varphi(\mathcal Z, u)$, eq. (6), using the block structure."""
     lateral, vertical = lateral_block_matrix(u[0], model), vertical_block_matrix()
     linear = jnp.concatenate(
-        [lateral @ Z[LATERAL_BLOCKS[0]], lateral @ Z[LATERAL_BLOCKS[1]]]
-        + [vertical @ Z[VERTICAL_BLOCKS[0]], vertical @ Z[VERTICAL_BLOCKS[1]]]
+        [matvec(lateral, Z[LATERAL_BLOCKS[0]]), matvec(lateral, Z[LATERAL_BLOCKS[1]])]
+        + [matvec(vertical, Z[VERTICAL_BLOCKS[0]]), matvec(vertical, Z[VERTICAL_BLOCKS[1]])]
     )
     return linear + canonical_nonlinearity(Z, u, model)

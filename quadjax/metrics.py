@@ -11,6 +11,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from .small_linalg import dot
+
 DIVERGENCE_REASONS = (
     "none",
     "non_finite",
@@ -31,16 +33,24 @@ class MetricSettings(eqx.Module):
     tilt_limit: Float[Array, ""]  # |phi| or |theta| beyond this (rad) is a divergence
     thrust_min: Float[Array, ""]  # u1 below this (N) is a thrust singularity
     state_bound: Float[Array, ""]  # any |state| beyond this is a blow-up
+    # Success: final-window RMS errors below tol + noise_factor * sensor noise std, tilt bounded.
+    position_tol: Float[Array, ""]  # (m)
+    position_noise_factor: Float[Array, ""]
+    yaw_tol: Float[Array, ""]  # (rad)
+    yaw_noise_factor: Float[Array, ""]
+    estimation_tol: Float[Array, ""]  # RMS position estimation error (m)
+    estimation_noise_factor: Float[Array, ""]
+    tilt_max: Float[Array, ""]  # peak |phi|, |theta| (rad)
 
 
 class Sample(eqx.Module):
     """What the closed loop exposes at one sensor sample (inputs of ``update``)."""
 
     t: Float[Array, ""]
-    X: Float[Array, 12]
-    X_hat: Float[Array, 12]
-    u: Float[Array, 4]
-    xi_ref: Float[Array, 3]
+    X: Float[Array, "12"]
+    X_hat: Float[Array, "12"]
+    u: Float[Array, "4"]
+    xi_ref: Float[Array, "3"]
     psi_ref: Float[Array, ""]
     hover_thrust: Float[Array, ""]
 
@@ -64,7 +74,7 @@ class MetricAccumulator(eqx.Module):
     peak_torque: Float[Array, ""]
     final_position_error: Float[Array, ""]
     final_yaw_error: Float[Array, ""]
-    previous_u: Float[Array, 4]
+    previous_u: Float[Array, "4"]
 
 
 def init(dtype=jnp.float64) -> MetricAccumulator:
@@ -88,25 +98,29 @@ def wrap_angle(angle):
 def update(
     acc: MetricAccumulator, s: Sample, settings: MetricSettings, period: float
 ) -> MetricAccumulator:
-    position_error = jnp.linalg.norm(s.X[0:3] - s.xi_ref)
+    position_error = jnp.sqrt(dot(s.X[0:3] - s.xi_ref, s.X[0:3] - s.xi_ref))
     yaw_error = jnp.abs(wrap_angle(s.X[8] - s.psi_ref))
     estimation_error = s.X_hat - s.X
     in_window = (s.t >= settings.transient).astype(acc.n_window.dtype)
-    torque_change = jnp.sum(jnp.abs(s.u[1:] - acc.previous_u[1:]))
+    torque_change = dot(jnp.abs(s.u[1:] - acc.previous_u[1:]), jnp.ones(3))
     torque_change = jnp.where(jnp.isfinite(torque_change), torque_change, 0.0)
     return MetricAccumulator(
         n_window=acc.n_window + in_window,
         sum_sq_position_window=acc.sum_sq_position_window + in_window * position_error**2,
         sum_sq_yaw_window=acc.sum_sq_yaw_window + in_window * yaw_error**2,
         sum_sq_est_position=acc.sum_sq_est_position
-        + in_window * jnp.sum(estimation_error[0:3] ** 2),
+        + in_window * dot(estimation_error[0:3], estimation_error[0:3]),
         sum_sq_est_attitude=acc.sum_sq_est_attitude
-        + in_window * jnp.sum(estimation_error[6:9] ** 2),
+        + in_window * dot(estimation_error[6:9], estimation_error[6:9]),
         sum_sq_est_velocity=acc.sum_sq_est_velocity
-        + in_window * (jnp.sum(estimation_error[3:6] ** 2) + jnp.sum(estimation_error[9:12] ** 2)),
+        + in_window
+        * (
+            dot(estimation_error[3:6], estimation_error[3:6])
+            + dot(estimation_error[9:12], estimation_error[9:12])
+        ),
         iae_position=acc.iae_position + period * position_error,
         ise_position=acc.ise_position + period * position_error**2,
-        effort=acc.effort + period * ((s.u[0] - s.hover_thrust) ** 2 + jnp.sum(s.u[1:] ** 2)),
+        effort=acc.effort + period * ((s.u[0] - s.hover_thrust) ** 2 + dot(s.u[1:], s.u[1:])),
         chattering=acc.chattering + in_window * torque_change,
         last_outside_position=jnp.where(
             position_error > settings.position_band, s.t, acc.last_outside_position
@@ -143,6 +157,22 @@ METRIC_UNITS = {
 }
 
 
+def is_success(values: dict[str, Array], settings: MetricSettings, noise_std) -> Bool[Array, ""]:
+    """Converged run: final-window tracking and estimation errors within tolerances that grow
+    with the sensor noise, tilt bounded, not diverged."""
+    s = settings
+    return (
+        ~values["diverged"]
+        & (values["position_rms_window"] <= s.position_tol + s.position_noise_factor * noise_std)
+        & (values["yaw_rms_window"] <= s.yaw_tol + s.yaw_noise_factor * noise_std)
+        & (
+            values["estimation_rms_position"]
+            <= s.estimation_tol + s.estimation_noise_factor * noise_std
+        )
+        & (values["peak_tilt"] <= s.tilt_max)
+    )
+
+
 def finalize(
     acc: MetricAccumulator,
     diverged: Bool[Array, ""],
@@ -151,8 +181,9 @@ def finalize(
     t_final: float,
     settings: MetricSettings,
     period: float,
+    noise_std: Float[Array, ""],
 ) -> dict[str, Array]:
-    """Metric values; every metric is NaN for a diverged trajectory (marked invalid)."""
+    """Metric values and ``success``; every metric is NaN for a diverged trajectory (invalid)."""
     n = jnp.maximum(acc.n_window, 1.0)
     window_duration = jnp.maximum(t_final - settings.transient, period)
 
@@ -183,4 +214,5 @@ def finalize(
     values["diverged"] = diverged
     values["divergence_reason"] = reason
     values["divergence_time"] = jnp.where(diverged, divergence_time, jnp.nan)
+    values["success"] = is_success(values, settings, noise_std)
     return values

@@ -25,6 +25,7 @@ from .coordinates import (
     vertical_block_matrix,
 )
 from .plant import QuadrotorParams
+from .small_linalg import matmul
 
 
 class ObserverGains(eqx.Module):
@@ -33,12 +34,12 @@ class ObserverGains(eqx.Module):
 
 
 class ObserverState(eqx.Module):
-    Z_hat: Float[Array, 12]  # estimate in canonical coordinates
+    Z_hat: Float[Array, "12"]  # estimate in canonical coordinates
     P_lateral: Float[Array, "4 4"]  # P = S^{-1} block shared by x and y
     P_vertical: Float[Array, "2 2"]  # P = S^{-1} block shared by z and psi
 
 
-def initial_observer_state(Z_hat0: Float[Array, 12], gains: ObserverGains) -> ObserverState:
+def initial_observer_state(Z_hat0: Float[Array, "12"], gains: ObserverGains) -> ObserverState:
     """Observer state at t = 0: the estimate and $P(0) = S(0)^{-1} = I / S_0$."""
     return ObserverState(
         Z_hat=Z_hat0,
@@ -54,7 +55,7 @@ def riccati_rhs(P: Float[Array, "n n"], A: Float[Array, "n n"], theta) -> Float[
     symmetric: the $\Theta P$ term would otherwise amplify round-off asymmetry of $P$ like
     $e^{\Theta t}$ (the antisymmetric part of the unsymmetrised equation is unstable).
     """
-    rhs = theta * P + A @ P + P @ A.T - jnp.outer(P[:, 0], P[0, :])
+    rhs = theta * P + matmul(A, P) + matmul(P, A.T) - P[:, 0:1] * P[0:1, :]
     return 0.5 * (rhs + rhs.T)
 
 
@@ -65,8 +66,8 @@ def observer_gain(P: Float[Array, "n n"]) -> Float[Array, " n"]:
 
 def observer_vector_field(
     state: ObserverState,
-    u: Float[Array, 4],
-    y: Float[Array, 4],
+    u: Float[Array, "4"],
+    y: Float[Array, "4"],
     gains: ObserverGains,
     model: QuadrotorParams,
 ) -> ObserverState:

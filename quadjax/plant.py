@@ -39,7 +39,7 @@ class QuadrotorParams(eqx.Module):
     kappa: Float[Array, ""]  # rotor drag-torque coefficient, Q_i = kappa w_i^2 (N m s^2)
 
     @property
-    def a_coeffs(self) -> Float[Array, 3]:
+    def a_coeffs(self) -> Float[Array, "3"]:
         r"""$(a_1, a_2, a_3) = ((I_y-I_z)/I_x, (I_z-I_x)/I_y, (I_x-I_y)/I_z)$ of eq. (1)."""
         return jnp.stack(
             [
@@ -50,12 +50,22 @@ class QuadrotorParams(eqx.Module):
         )
 
     @property
-    def b_coeffs(self) -> Float[Array, 3]:
+    def b_coeffs(self) -> Float[Array, "3"]:
         r"""$(b_1, b_2, b_3) = (1/I_x, 1/I_y, 1/I_z)$ of eq. (1)."""
         return jnp.stack([1 / self.Ix, 1 / self.Iy, 1 / self.Iz])
 
 
-def thrust_direction(phi, theta) -> Float[Array, 3]:
+class Disturbance(eqx.Module):
+    """External force and torque acting on the true plant only (wind, payload, ...).
+
+    Not part of the paper's model: the observer and controller do not know it.
+    """
+
+    force: Float[Array, "3"]  # inertial-frame force (N)
+    torque: Float[Array, "3"]  # torque on (phi, theta, psi) (N m)
+
+
+def thrust_direction(phi, theta) -> Float[Array, "3"]:
     r"""Unit thrust direction $w(\eta) = (s_\theta, -c_\theta s_\phi, c_\theta c_\phi)$.
 
     It is the third column of the rotation matrix $R(\eta)$ of section 2, so that
@@ -66,7 +76,7 @@ def thrust_direction(phi, theta) -> Float[Array, 3]:
     )
 
 
-def rotation_matrix(eta: Float[Array, 3]) -> Float[Array, "3 3"]:
+def rotation_matrix(eta: Float[Array, "3"]) -> Float[Array, "3 3"]:
     r"""Body-to-inertial rotation $R(\eta)$ of section 2 (rotations about x, new y, new z)."""
     phi, theta, psi = eta
     cf, sf = jnp.cos(phi), jnp.sin(phi)
@@ -82,14 +92,19 @@ def rotation_matrix(eta: Float[Array, 3]) -> Float[Array, "3 3"]:
 
 
 def plant_vector_field(
-    X: Float[Array, 12], u: Float[Array, 4], params: QuadrotorParams
-) -> Float[Array, 12]:
+    X: Float[Array, "12"],
+    u: Float[Array, "4"],
+    params: QuadrotorParams,
+    disturbance: Disturbance | None = None,
+) -> Float[Array, "12"]:
     r"""Quadrotor dynamics, eqs. (1)-(2).
 
     $$\ddot\xi = -g e_3 + w(\eta)\,u_1/m, \qquad
       \ddot\phi = a_1\dot\theta\dot\psi + b_1 u_2,\;
       \ddot\theta = a_2\dot\phi\dot\psi + b_2 u_3,\;
       \ddot\psi = a_3\dot\theta\dot\phi + b_3 u_4.$$
+
+    An optional :class:`Disturbance` adds $F/m$ to $\ddot\xi$ and $b_i\tau_{d,i}$ to $\ddot\eta$.
     """
     phi, theta = X[6], X[7]
     phi_dot, theta_dot, psi_dot = X[9], X[10], X[11]
@@ -103,6 +118,9 @@ def plant_vector_field(
             a3 * theta_dot * phi_dot + b3 * u[3],
         ]
     )
+    if disturbance is not None:
+        accel = accel + disturbance.force / params.m
+        angular_accel = angular_accel + params.b_coeffs * disturbance.torque
     return jnp.concatenate([X[3:6], accel, X[9:12], angular_accel])
 
 
@@ -129,12 +147,12 @@ def rotor_mixer(params: QuadrotorParams) -> Float[Array, "4 4"]:
     )
 
 
-def inputs_from_rotor_speeds(omega: Float[Array, 4], params: QuadrotorParams):
+def inputs_from_rotor_speeds(omega: Float[Array, "4"], params: QuadrotorParams):
     """Thrust and torques $u$ produced by rotor speeds $\\omega$ (rad/s), section 2."""
     return rotor_mixer(params) @ omega**2
 
 
-def rotor_speeds_from_inputs(u: Float[Array, 4], params: QuadrotorParams):
+def rotor_speeds_from_inputs(u: Float[Array, "4"], params: QuadrotorParams):
     r"""Inverse rotor model: the rotor speeds (rad/s) that produce $u$.
 
     Returns ``(omega, feasible)``; ``feasible`` is False where some $\omega_i^2 < 0$ would be

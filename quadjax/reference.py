@@ -19,7 +19,7 @@ ReferenceKind = Literal["setpoint", "helix", "figure8"]
 
 
 class ReferenceParams(eqx.Module):
-    position: Float[Array, 3]  # set-point, or centre of the helix / figure-eight (m)
+    position: Float[Array, "3"]  # set-point, or centre of the helix / figure-eight (m)
     yaw: Float[Array, ""]  # desired yaw at t = 0 (rad)
     radius: Float[Array, ""]  # helix radius / figure-eight half-width (m)
     angular_rate: Float[Array, ""]  # angular rate along the helix / figure-eight (rad/s)
