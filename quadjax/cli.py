@@ -204,9 +204,8 @@ def validate(
 
     try:
         data = read_yaml(path)
-        is_study = isinstance(data, dict) and bool(
-            set(data) & (set(StudyConfig.model_fields) - {"seed"})
-        )
+        study_only = set(StudyConfig.model_fields) - {"seed", "metrics"}
+        is_study = isinstance(data, dict) and bool(set(data) & study_only)
         if is_study:
             spec = load_study(path, set_ or [])
             shape = " x ".join(f"{d.name}[{d.size}]" for d in spec.dimensions) or "1 point"

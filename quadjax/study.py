@@ -147,12 +147,12 @@ class Design(_Strict):
 
     method: Literal["sobol", "lhs"]
     n: Annotated[int, Field(ge=1)]
-    ranges: dict[str, tuple[float, float]]
+    ranges: dict[str, Pair]
     log: list[str] = []
 
 
 class MagnitudeRange(_Strict):
-    uniform: tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]]
+    uniform: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)]
 
 
 class InitialError(_Strict):

@@ -43,15 +43,18 @@ def stacked_scenarios(study: Study) -> Scenario:
     return jax.tree.map(lambda *leaves: np.stack(leaves), *rows)
 
 
-def make_kernel(study: Study) -> Callable:
-    """``kernel(scenarios, error_bounds, seed_index) -> {name: (batch,) array}``, jit-compiled."""
-    spec = study.scenarios[0].to_spec()
-    names = outcome_names(study)
+def trajectory_setup(study: Study) -> Callable:
+    """``setup(scenario, error_bounds, seed_index) -> (scenario, noise_key)`` of one trajectory.
+
+    Its randomness comes only from (study seed, seed index): the noise key and, with
+    ``initial_error``, X_hat0 = X0 + magnitude * (weights * d), d uniform on the unit sphere,
+    magnitude uniform in ``error_bounds``.
+    """
     randomize_error = study.config.initial_error is not None
     weights = np.asarray(study.config.initial_error.weights if randomize_error else np.ones(12))
     study_key = jax.random.key(study.config.seed)
 
-    def one(scenario: Scenario, error_bounds, seed_index):
+    def setup(scenario: Scenario, error_bounds, seed_index):
         key = jax.random.fold_in(study_key, seed_index)
         noise_key, direction_key, magnitude_key = jax.random.split(key, 3)
         if randomize_error:
@@ -61,10 +64,59 @@ def make_kernel(study: Study) -> Callable:
             magnitude = error_bounds[0] + (error_bounds[1] - error_bounds[0]) * u
             X_hat0 = scenario.X0 + magnitude * jnp.asarray(weights) * direction
             scenario = eqx.tree_at(lambda s: s.X_hat0, scenario, X_hat0)
-        metrics = simulate(scenario, noise_key, spec).metrics
+        return scenario, noise_key
+
+    return setup
+
+
+def make_kernel(study: Study) -> Callable:
+    """``kernel(scenarios, error_bounds, seed_index) -> {name: (batch,) array}``, jit-compiled."""
+    spec = study.scenarios[0].to_spec()
+    names = outcome_names(study)
+    setup = trajectory_setup(study)
+
+    def one(scenario: Scenario, error_bounds, seed_index):
+        metrics = simulate(*setup(scenario, error_bounds, seed_index), spec).metrics
         return {name: metrics[name] for name in names}
 
     return jax.jit(jax.vmap(one))
+
+
+def kept_trajectories(study: Study):
+    """Full trajectories of seeds 0..keep_trajectories-1 at every grid point, as a Dataset."""
+    import xarray as xr
+
+    from .plant import INPUT_NAMES, STATE_NAMES
+
+    keep = min(study.config.keep_trajectories, study.config.n_seeds)
+    spec = study.scenarios[0].to_spec(save_trajectory=True)
+    setup = trajectory_setup(study)
+    scenarios = stacked_scenarios(study)
+    point = np.repeat(np.arange(study.n_points), keep)
+    seed = np.tile(np.arange(keep), study.n_points)
+    run = jax.jit(jax.vmap(lambda s, b, i: simulate(*setup(s, b, i), spec).trajectory))
+    records = jax.device_get(
+        run(jax.tree.map(lambda leaf: leaf[point], scenarios), study.error_bounds[point], seed)
+    )
+    shape = (*study.shape, keep, spec.n_samples)
+    dims = [d.name for d in study.dimensions] + ["seed", "time"]
+    names = {"X": "state", "X_hat": "state", "u": "input", "sigma": "surface"}
+    ds = xr.Dataset(
+        {k: (dims + [v], np.asarray(records[k]).reshape(*shape, -1)) for k, v in names.items()},
+        coords={
+            "time": np.arange(spec.n_samples) / spec.rate_hz,
+            "seed": np.arange(keep),
+            "state": list(STATE_NAMES),
+            "input": list(INPUT_NAMES),
+            "surface": ["x", "y", "z", "psi"],
+            **{
+                key: (dim.name, values)
+                for dim in study.dimensions
+                for key, values in dim.values.items()
+            },
+        },
+    )
+    return ds
 
 
 @dataclass
@@ -263,6 +315,9 @@ def assemble(study: Study, out: Path, n_chunks: int, chunk_size: int) -> Path:
     store.replace_directory(tmp, path)
     summary_table(ds, study).to_csv(out / ".summary.csv.tmp", index=False)
     os.replace(out / ".summary.csv.tmp", out / "summary.csv")
+    if study.config.keep_trajectories and not (out / "trajectories.nc").exists():
+        kept_trajectories(study).to_netcdf(out / ".trajectories.nc.tmp")
+        os.replace(out / ".trajectories.nc.tmp", out / "trajectories.nc")
     return path
 
 
