@@ -220,6 +220,20 @@ def validate(
         _fail(str(exc))
 
 
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+def bench(ctx: typer.Context) -> None:
+    """Run the benchmark (studies/benchmark.py of a source checkout); options pass through."""
+    import runpy
+
+    for root in (Path.cwd(), Path(__file__).resolve().parent.parent):
+        script = root / "studies" / "benchmark.py"
+        if script.exists():
+            sys.argv = [str(script), *ctx.args]
+            runpy.run_path(str(script), run_name="__main__")
+            return
+    _fail("studies/benchmark.py not found: run quadjax bench from a quadjax source checkout")
+
+
 def main() -> None:
     try:
         app()

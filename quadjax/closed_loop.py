@@ -168,17 +168,24 @@ def closed_loop_vector_field(t, state: ClosedLoopState, args) -> ClosedLoopState
 def _integrate_period(state, t0, scenario, held_output, noise, spec: SimSpec):
     solver_cls, _, adaptive_capable = SOLVERS[spec.solver]
     if spec.rtol is None:
-        controller, max_steps = diffrax.ConstantStepSize(), spec.substeps + 2
+        controller, max_steps = diffrax.ConstantStepSize(), spec.substeps
     else:
         if not adaptive_capable:
             raise ValueError(f"solver {spec.solver!r} has no error estimate for adaptive steps")
         controller, max_steps = diffrax.PIDController(rtol=spec.rtol, atol=spec.atol), 4096
+
+    # Integrate in the period's own time tau = t - t0 in [0, period]: the step grid is then the
+    # same exact `substeps` steps in every period (with absolute times, t0 + period - t0 rounds
+    # and diffrax may insert an extra, uneven step).
+    def field(tau, y, args):
+        return closed_loop_vector_field(t0 + tau, y, args)
+
     solution = diffrax.diffeqsolve(
-        diffrax.ODETerm(closed_loop_vector_field),
+        diffrax.ODETerm(field),
         solver_cls(),
-        t0=t0,
-        t1=t0 + spec.period,
-        dt0=spec.dt,
+        t0=0.0,
+        t1=spec.period,
+        dt0=spec.period / spec.substeps,
         y0=state,
         args=(scenario, held_output, noise, spec),
         saveat=diffrax.SaveAt(t1=True),

@@ -57,6 +57,20 @@ def canonical_in_domain(Z: Float[Array, "12"]) -> Bool[Array, ""]:
     return (jnp.abs(sin_theta) <= s_max) & (jnp.abs(Z[6]) <= s_max * cos_theta)
 
 
+def attitude_trig(Z: Float[Array, "12"]):
+    r"""$(s_\theta, c_\theta, s_\phi, c_\phi)$ of the attitude encoded in $\mathcal Z$, clipped to the domain.
+
+    $s_\theta = \mathcal Z_{13}$, $c_\theta = \sqrt{1 - s_\theta^2}$, $s_\phi = -\mathcal Z_{23}/c_\theta$,
+    $c_\phi = \sqrt{1 - s_\phi^2}$: the sines and cosines of $\Phi^{-1}$'s angles without any
+    trigonometric function.
+    """
+    s_max = jnp.sin(MAX_INVERTIBLE_ANGLE)
+    st = jnp.clip(Z[2], -s_max, s_max)
+    ct = jnp.sqrt(1.0 - st**2)
+    sf = jnp.clip(-Z[6] / ct, -s_max, s_max)
+    return st, ct, sf, jnp.sqrt(1.0 - sf**2)
+
+
 def from_canonical(Z: Float[Array, "12"]) -> tuple[Float[Array, "12"], Bool[Array, ""]]:
     r"""$X = \Phi^{-1}(\mathcal Z)$ (section 3), guarded (erratum h).
 
@@ -68,11 +82,8 @@ def from_canonical(Z: Float[Array, "12"]) -> tuple[Float[Array, "12"], Bool[Arra
     $\pm\sin(\text{MAX\_INVERTIBLE\_ANGLE})$, so X stays finite; callers must act on
     ``in_domain`` (the closed loop flags the trajectory as diverged).
     """
-    s_max = jnp.sin(MAX_INVERTIBLE_ANGLE)
-    theta = jnp.arcsin(jnp.clip(Z[2], -s_max, s_max))
-    ct, st = jnp.cos(theta), jnp.sin(theta)
-    phi = jnp.arcsin(jnp.clip(-Z[6] / ct, -s_max, s_max))
-    cf, sf = jnp.cos(phi), jnp.sin(phi)
+    st, ct, sf, cf = attitude_trig(Z)
+    theta, phi = jnp.arcsin(st), jnp.arcsin(sf)
     theta_dot = Z[3] / ct
     phi_dot = (theta_dot * st * sf - Z[7]) / (ct * cf)
     X = jnp.stack(
@@ -133,10 +144,10 @@ def canonical_nonlinearity(
     from the model, and the angles and rates from $\Phi^{-1}(\mathcal Z)$.
     """
     X, _ = from_canonical(Z)
-    phi, theta, phi_dot, theta_dot, psi_dot = X[6], X[7], X[9], X[10], X[11]
+    phi_dot, theta_dot, psi_dot = X[9], X[10], X[11]
     a1, a2, a3 = model.a_coeffs
     b1, b2, b3 = model.b_coeffs
-    cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
+    st, ct, sf, cf = attitude_trig(Z)
     phi_ddot = a1 * theta_dot * psi_dot + b1 * u[1]
     theta_ddot = a2 * phi_dot * psi_dot + b2 * u[2]
     phi14 = theta_ddot * ct - theta_dot**2 * st

@@ -244,7 +244,7 @@ class _ChunkRunner:
         bar = tqdm(
             total=sum(stop - start for start, stop in bounds),
             unit="traj",
-            unit_scale=True,
+            unit_scale=n_total >= 10_000,
             dynamic_ncols=True,
             disable=(not progress) if progress is not None else None,
             desc=self.study.config.name,

@@ -69,3 +69,16 @@ def test_run_with_overrides_writes_its_files(tmp_path):
     ds = xr.open_dataset(out / "trajectory.nc")
     assert ds.sizes["time"] == 101
     assert float(abs(ds["y_meas"] - ds["X"].sel(state=["x", "y", "z", "psi"]).values).max()) == 0.0
+
+
+def test_32_bit_mode_runs_and_converges():
+    code = (
+        "import quadjax, jax; "
+        "cfg = quadjax.load_scenario(None, ['sensor.noise_std=0', 'sim.t_final=15', 'metrics.transient=10']); "
+        "r = quadjax.simulate_jit(cfg.to_scenario(), jax.random.key(0), cfg.to_spec()); "
+        "print(r.final_state.X.dtype, float(r.metrics['final_position_error']))"
+    )
+    env = dict(__import__("os").environ, QUADJAX_X64="0")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    dtype, error = proc.stdout.split()
+    assert dtype == "float32" and float(error) < 1e-2, proc.stderr
