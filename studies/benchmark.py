@@ -218,19 +218,19 @@ def baselines(quick):
     import baselines as base
 
     params = base.paper_params()
-    n_samples = int(10 * 100) + 1
+    _, _, spec = paper()
     out = {}
     batch = 64 if quick else 256
-    noise = base.noise_samples(
-        0, batch, n_samples, params["noise_std"] if isinstance(params, dict) else 0.2
-    )
+    noise = base.noise_samples(0, batch, spec.n_samples, params.noise_std)
     start = time.perf_counter()
-    base.simulate_numpy_rk4(params, noise, 0.005, 10.0, 100.0)
+    base.simulate_numpy_rk4(params, noise, spec.dt, spec.t_final, spec.rate_hz)
     out["numpy_rk4"] = {"batch": batch, "trajectories_per_s": batch / (time.perf_counter() - start)}
-    n_scipy = 1 if quick else 3
+    n_scipy = 1 if quick else 3  # a few trajectories, scaled: the loop's cost is linear
     start = time.perf_counter()
     for i in range(n_scipy):
-        base.simulate_scipy(params, noise[i], 10.0, 100.0, 1e-6, 1e-8)
+        base.simulate_scipy(
+            params, noise[i], spec.t_final, spec.rate_hz, rtol=1e-6, atol=1e-8, method="RK45"
+        )
     out["scipy_loop"] = {
         "trajectories": n_scipy,
         "trajectories_per_s": n_scipy / (time.perf_counter() - start),
@@ -281,8 +281,9 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
     parser.add_argument("--out", type=Path, default=Path("results/benchmark"))
     parser.add_argument("--skip", nargs="*", default=[], help="sections to skip")
+    parser.add_argument("--batches", nargs="*", type=int, help="batch sizes for throughput")
     args = parser.parse_args(argv)
-    batches = [1, 16, 64] if args.quick else [1, 16, 64, 256, 1024, 4096, 16384]
+    batches = args.batches or ([1, 16, 64] if args.quick else [1, 16, 64, 256, 1024, 4096, 16384])
     report = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, "
         f"jax {jax.__version__} on {jax.default_backend()}",
