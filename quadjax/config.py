@@ -153,7 +153,7 @@ class InitialConfig(_Section):
 
 class SimConfig(_Section):
     t_final: Positive = 10.0
-    dt: Positive = 0.005  # RK4 at 0.005 s: final-position error < 1e-3 m (README: accuracy)
+    dt: Positive = 0.005  # RK4 at 5 ms: median final-position error 7e-4 m (results/benchmark)
     solver: Literal[tuple(SOLVERS)] = "rk4"  # type: ignore[valid-type]
     rtol: Positive | None = None
     atol: Positive | None = None
