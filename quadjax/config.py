@@ -327,10 +327,11 @@ def _describe_error(error: dict[str, Any], model: type[BaseModel]) -> tuple[str,
     kind = error["type"]
     ctx_error = (error.get("ctx") or {}).get("error")
     if isinstance(ctx_error, _KeyError):
+        # A validator names its key relative to its section, or fully dotted from the top.
+        if "." in ctx_error.key:
+            return ctx_error.key, ctx_error.message
         section = [p for p in loc if not p.isdigit()]
-        key = ".".join(section + [ctx_error.key]) if ctx_error.key.count(".") == 0 else ""
-        key = key or ctx_error.key
-        return key, ctx_error.message
+        return ".".join([*section, ctx_error.key]), ctx_error.message
     key = ".".join(loc)
     if kind == "extra_forbidden":
         keys = valid_keys(model)
