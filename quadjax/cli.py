@@ -185,9 +185,8 @@ def sweep(
 def _start_distributed(coordinator, num_processes, process_id) -> None:
     import jax
 
-    if os.environ.get("JAX_PLATFORMS", "cpu") == "cpu" or jax.default_backend() == "cpu":
-        # Collectives across CPU processes (used only for the final barrier).
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    # Collectives across CPU processes (the final barrier); no effect on GPU backends.
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(
         coordinator_address=coordinator, num_processes=num_processes, process_id=process_id
     )

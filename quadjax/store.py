@@ -106,12 +106,11 @@ def read_manifest(out: Path) -> dict:
         return {}
 
 
-def _owned_entries(out: Path) -> set[str]:
-    return {MANIFEST, "study.yaml", "parts", "results.zarr", "summary.csv", "trajectories.nc"}
+OWNED_ENTRIES = (MANIFEST, "study.yaml", "parts", "results.zarr", "summary.csv", "trajectories.nc")
 
 
 def clear(out: Path) -> None:
-    for name in _owned_entries(out):
+    for name in OWNED_ENTRIES:
         path = out / name
         if path.is_dir():
             shutil.rmtree(path)

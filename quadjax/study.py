@@ -343,13 +343,13 @@ def load_study(path: str | Path, overrides: list[str] = ()) -> Study:
             base_path = path.parent / base_path
             if not base_path.exists() and shipped_config(config.base).exists():
                 base_path = shipped_config(config.base)
-        base_data = read_yaml(base_path) if base_path.exists() else None
         if not base_path.exists():
             raise ConfigError(f"{source}: base: no such scenario file {config.base!r}")
-        if base_data is not None and not isinstance(base_data, dict):
+        base_data = read_yaml(base_path) or {}
+        if not isinstance(base_data, dict):
             raise ConfigError(f"{base_path}: the file must hold a mapping of keys")
-        validate_mapping(expand_dotted_keys(base_data or {}), str(base_path))
-        base = expand_dotted_keys(base_data or {})
+        base = expand_dotted_keys(base_data)
+        validate_mapping(base, str(base_path))
     for key, value in config.scenario.items():
         base = set_dotted(base, key, value)
     base = expand_dotted_keys(base)

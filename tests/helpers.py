@@ -34,6 +34,13 @@ def run(cfg, seed=0, save=False, **spec_changes):
     return quadjax.simulate_jit(cfg.to_scenario(), jax.random.key(seed), spec)
 
 
+def assert_same_dataset(a, b):
+    """Two result datasets hold the same variables with bit-identical values."""
+    assert set(a.data_vars) == set(b.data_vars)
+    for name in a.data_vars:
+        assert np.array_equal(a[name].values, b[name].values, equal_nan=True), name
+
+
 def tree_allclose(a, b, rtol=1e-10, atol=1e-12):
     leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
     return len(leaves_a) == len(leaves_b) and all(

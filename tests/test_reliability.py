@@ -22,7 +22,7 @@ from quadjax.metrics import DIVERGENCE_REASONS
 from quadjax.study import StudyConfig, load_study
 from quadjax.sweep import run_sweep
 
-from .helpers import config, run
+from .helpers import assert_same_dataset, config, run
 
 # -- fuzzing the loaders -------------------------------------------------------------------
 
@@ -142,11 +142,6 @@ def uninterrupted(study_file, tmp_path_factory):
     return xr.open_zarr(out / "results.zarr").load()
 
 
-def assert_same(a, b):
-    for name in a.data_vars:
-        assert np.array_equal(a[name].values, b[name].values, equal_nan=True), name
-
-
 @pytest.mark.slow
 def test_repeated_sigkill_and_resume(study_file, uninterrupted, tmp_path):
     """Kill the sweep process at random moments, several times; the resumed dataset is exact."""
@@ -177,7 +172,7 @@ def test_repeated_sigkill_and_resume(study_file, uninterrupted, tmp_path):
     assert finished.returncode == 0, finished.stderr
     parts = sorted(p.name for p in (out / "parts").iterdir())
     assert parts == [f"chunk-{i:06d}.npz" for i in range(12)]  # none missing, none extra
-    assert_same(xr.open_zarr(out / "results.zarr").load(), uninterrupted)
+    assert_same_dataset(xr.open_zarr(out / "results.zarr").load(), uninterrupted)
 
 
 def test_write_error_keeps_no_half_written_part(study_file, uninterrupted, tmp_path, monkeypatch):
@@ -201,7 +196,7 @@ def test_write_error_keeps_no_half_written_part(study_file, uninterrupted, tmp_p
         "chunk-000001.npz",
     ]
     run_sweep(load_study(study_file), out, chunk_size=2, progress=False)
-    assert_same(xr.open_zarr(out / "results.zarr").load(), uninterrupted)
+    assert_same_dataset(xr.open_zarr(out / "results.zarr").load(), uninterrupted)
 
 
 def test_damaged_part_is_recomputed(study_file, uninterrupted, tmp_path):
@@ -210,7 +205,7 @@ def test_damaged_part_is_recomputed(study_file, uninterrupted, tmp_path):
     (out / "parts" / "chunk-000004.npz").write_bytes(b"PK\x03\x04 truncated")
     report = run_sweep(load_study(study_file), out, chunk_size=2, progress=False)
     assert report.computed == 2
-    assert_same(xr.open_zarr(out / "results.zarr").load(), uninterrupted)
+    assert_same_dataset(xr.open_zarr(out / "results.zarr").load(), uninterrupted)
 
 
 def test_second_process_on_the_same_folder_is_refused(study_file, tmp_path):
@@ -234,7 +229,7 @@ def test_same_study_twice_is_bit_identical_and_records_provenance(
 ):
     run_sweep(load_study(study_file), tmp_path, chunk_size=24, progress=False)
     again = xr.open_zarr(tmp_path / "results.zarr").load()
-    assert_same(again, uninterrupted)
+    assert_same_dataset(again, uninterrupted)
     resolved = yaml.safe_load(again.attrs["study"])
     assert resolved["seed"] == 9 and resolved["n_seeds"] == 12
     assert resolved["scenario"]["observer"]["S0"] == 1.0  # every default is recorded

@@ -17,6 +17,8 @@ from quadjax.metrics import DIVERGENCE_REASONS, METRIC_UNITS
 from quadjax.study import load_study
 from quadjax.sweep import run_sweep
 
+from .helpers import assert_same_dataset
+
 STUDY = """
 name: small
 scenario:
@@ -60,12 +62,6 @@ def cli(*args, env, check=True):
     if check:
         assert proc.returncode == 0, proc.stderr
     return proc
-
-
-def assert_same(a: xr.Dataset, b: xr.Dataset):
-    assert set(a.data_vars) == set(b.data_vars)
-    for name in a.data_vars:
-        assert np.array_equal(a[name].values, b[name].values, equal_nan=True), name
 
 
 def test_dataset_layout_and_success_direction(reference, study_file):
@@ -112,7 +108,7 @@ def test_summary_and_resolved_study(reference, study_file, tmp_path):
 @pytest.mark.parametrize("chunk_size", [1, 7, 64])
 def test_chunk_size_does_not_change_results(reference, study_file, tmp_path, chunk_size):
     run_sweep(load_study(study_file), tmp_path, chunk_size=chunk_size, progress=False)
-    assert_same(xr.open_zarr(tmp_path / "results.zarr").load(), reference)
+    assert_same_dataset(xr.open_zarr(tmp_path / "results.zarr").load(), reference)
 
 
 @pytest.mark.slow
@@ -121,7 +117,7 @@ def test_device_count_does_not_change_results(reference, study_file, tmp_path, c
     cli("sweep", study_file, "--out", tmp_path / "four", "--chunk-size", 8, env=env)
     four = xr.open_zarr(tmp_path / "four" / "results.zarr").load()
     assert "cpu:3" in four.attrs["devices"]
-    assert_same(four, reference)
+    assert_same_dataset(four, reference)
     # One SPMD program sharded over the devices agrees closely, though not bit for bit.
     cli("sweep", study_file, "--out", tmp_path / "spmd", "--chunk-size", 8, "--spmd", env=env)
     spmd = xr.open_zarr(tmp_path / "spmd" / "results.zarr").load()
@@ -144,7 +140,7 @@ def test_killed_sweep_resumes_to_the_same_dataset(reference, study_file, tmp_pat
     assert 2 <= done_before < 10 and not (out / "results.zarr").exists()
     result = cli("sweep", study_file, "--out", out, "--chunk-size", 2, env=cli_env)
     assert f"({20 - 2 * done_before} computed now" in result.stdout
-    assert_same(xr.open_zarr(out / "results.zarr").load(), reference)
+    assert_same_dataset(xr.open_zarr(out / "results.zarr").load(), reference)
     assert len(list((out / "parts").glob("chunk-*.npz"))) == 10
     assert not list(out.glob(".*tmp*")) and not list((out / "parts").glob(".*"))
 
@@ -193,7 +189,7 @@ def test_diverging_grid_point_is_flagged_and_spares_its_neighbours(tmp_path):
     (tmp_path / "g.yaml").write_text(text.replace("[2.0, 1000.0, 3.0]", "[2.0, 3.0]"))
     run_sweep(load_study(tmp_path / "g.yaml"), tmp_path / "good", chunk_size=4, progress=False)
     alone = xr.open_zarr(tmp_path / "good" / "results.zarr").load()
-    assert_same(good, alone)
+    assert_same_dataset(good, alone)
 
 
 def free_port() -> int:
@@ -222,4 +218,4 @@ def test_two_processes_split_the_work(reference, study_file, tmp_path, cli_env):
     ds = xr.open_zarr(out / "results.zarr").load()
     assert '"process_count": 2' in ds.attrs["devices"]
     assert sorted(p.name for p in out.glob("timing-*.json")) == ["timing-0.json", "timing-1.json"]
-    assert_same(ds, reference)
+    assert_same_dataset(ds, reference)
