@@ -32,7 +32,7 @@ initial:
   X_hat0: [0.2, 0.2, 0.2, 0.2, 0.2, 0.2, 0.1, 0.1, 0.4, 0.2, 0.2, 0.5]
 sim:
   t_final: 15.0
-  dt: 0.005
+  dt: 0.0025
   solver: rk4
 metrics:
   transient: 10.0

@@ -15,6 +15,7 @@ only the discrete choices in :class:`SimSpec` are static, so a study compiles on
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Literal
 
 import diffrax
@@ -26,9 +27,9 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from . import metrics as metrics_lib
 from .controller import ControllerGains, Switching, sliding_mode_control
-from .coordinates import canonical_in_domain, from_canonical, to_canonical
+from .coordinates import attitude_trig, canonical_in_domain, from_canonical, to_canonical
 from .observer import ObserverGains, ObserverState, initial_observer_state, observer_vector_field
-from .plant import OUTPUT_INDICES, Disturbance, QuadrotorParams, plant_vector_field
+from .plant import OUTPUT_INDICES, Disturbance, QuadrotorParams, attitude_of, plant_vector_field
 from .reference import ReferenceKind, ReferenceParams, reference_derivatives
 
 Feedback = Literal["output", "state"]
@@ -125,10 +126,15 @@ def initial_state(scenario: Scenario) -> ClosedLoopState:
 
 
 def controller_input_state(state: ClosedLoopState, spec: SimSpec):
-    """The state the controller acts on: $\\Phi^{-1}(\\hat{\\mathcal Z})$ (output feedback) or X (state feedback)."""
+    """The state the controller acts on, with its attitude's sines and cosines.
+
+    $\\Phi^{-1}(\\hat{\\mathcal Z})$ under output feedback (the trigonometric values then come
+    straight from $\\hat{\\mathcal Z}$), or X under state feedback.
+    """
     if spec.feedback == "state":
-        return state.X
-    return from_canonical(state.observer.Z_hat)[0]
+        return state.X, attitude_of(state.X)
+    Z_hat = state.observer.Z_hat
+    return from_canonical(Z_hat)[0], attitude_trig(Z_hat)
 
 
 def control(t, state: ClosedLoopState, scenario: Scenario, spec: SimSpec):
@@ -138,7 +144,7 @@ def control(t, state: ClosedLoopState, scenario: Scenario, spec: SimSpec):
     u1_floor = scenario.metrics.thrust_min
     thrust = state.thrust.at[0].set(jnp.maximum(state.thrust[0], u1_floor))
     out = sliding_mode_control(
-        controller_input_state(state, spec),
+        *controller_input_state(state, spec),
         thrust,
         xi_ref,
         psi_ref,
@@ -165,36 +171,55 @@ def closed_loop_vector_field(t, state: ClosedLoopState, args) -> ClosedLoopState
     )
 
 
-def _integrate_period(state, t0, scenario, held_output, noise, spec: SimSpec):
+def lanes(fn):
+    """``fn`` of one trajectory, applied to a batch held in the last axis of every array.
+
+    The whole loop keeps the batch in the last (contiguous) axis, so that each scalar of the
+    model is one contiguous vector and XLA's loops over it vectorise.
+    """
+    return jax.vmap(fn, in_axes=-1, out_axes=-1)
+
+
+def _integrate_period(state, t0, scenarios, held_output, noise, spec: SimSpec):
+    """Integrate a batch (in the last axis) over one sample period; returns (state, solver_ok)."""
     solver_cls, _, adaptive_capable = SOLVERS[spec.solver]
-    if spec.rtol is None:
-        controller, max_steps = diffrax.ConstantStepSize(), spec.substeps
-    else:
-        if not adaptive_capable:
-            raise ValueError(f"solver {spec.solver!r} has no error estimate for adaptive steps")
-        controller, max_steps = diffrax.PIDController(rtol=spec.rtol, atol=spec.atol), 4096
+    adaptive = spec.rtol is not None
+    if adaptive and not adaptive_capable:
+        raise ValueError(f"solver {spec.solver!r} has no error estimate for adaptive steps")
 
     # Integrate in the period's own time tau = t - t0 in [0, period]: the step grid is then the
     # same exact `substeps` steps in every period (with absolute times, t0 + period - t0 rounds
     # and diffrax may insert an extra, uneven step).
-    def field(tau, y, args):
-        return closed_loop_vector_field(t0 + tau, y, args)
+    def solve(y0, args, field):
+        if adaptive:
+            controller, max_steps = diffrax.PIDController(rtol=spec.rtol, atol=spec.atol), 4096
+        else:
+            controller, max_steps = diffrax.ConstantStepSize(), spec.substeps
+        solution = diffrax.diffeqsolve(
+            diffrax.ODETerm(field),
+            solver_cls(),
+            t0=0.0,
+            t1=spec.period,
+            dt0=spec.period / spec.substeps,
+            y0=y0,
+            args=args,
+            saveat=diffrax.SaveAt(t1=True),
+            stepsize_controller=controller,
+            max_steps=max_steps,
+            throw=False,
+        )
+        final = jax.tree.map(lambda leaf: leaf[-1], solution.ys)
+        return final, solution.result == diffrax.RESULTS.successful
 
-    solution = diffrax.diffeqsolve(
-        diffrax.ODETerm(field),
-        solver_cls(),
-        t0=0.0,
-        t1=spec.period,
-        dt0=spec.period / spec.substeps,
-        y0=state,
-        args=(scenario, held_output, noise, spec),
-        saveat=diffrax.SaveAt(t1=True),
-        stepsize_controller=controller,
-        max_steps=max_steps,
-        throw=False,
-    )
-    final = jax.tree.map(lambda leaf: leaf[-1], solution.ys)
-    return final, solution.result == diffrax.RESULTS.successful
+    def field_one(tau, y, args):
+        return closed_loop_vector_field(t0 + tau, y, (*args, spec))
+
+    args = (scenarios, held_output, noise)
+    if adaptive:  # each trajectory chooses its own steps
+        return lanes(lambda y, a: solve(y, a, field_one))(state, args)
+    # Fixed steps: one solve of the whole batch, whose step grid is shared anyway.
+    final, ok = solve(state, args, lambda tau, y, a: lanes(partial(field_one, tau))(y, a))
+    return final, jnp.broadcast_to(ok, held_output.shape[-1:])
 
 
 def _state_is_finite(state: ClosedLoopState):
@@ -233,79 +258,112 @@ class SimulationResult(eqx.Module):
     trajectory: dict[str, Array] | None  # per-sample records when spec.save_trajectory
 
 
-def simulate(scenario: Scenario, key: PRNGKeyArray, spec: SimSpec) -> SimulationResult:
-    """Run one closed-loop trajectory. Pure; jit with ``spec`` static, vmap over the rest."""
-    dtype = scenario.X0.dtype
-    period = spec.period
-    noise = scenario.noise_std * jax.random.normal(key, (spec.n_samples, 4), dtype)
-    state0 = initial_state(scenario)
-    hover_thrust = scenario.model.m * scenario.model.g
+def _sample_step(carry, t, noise_k, scenario: Scenario, state0, spec: SimSpec):
+    """At t_k for one trajectory: check, measure and record; return the state to integrate from."""
+    state, alive, reason, t_div, solver_ok, acc = carry
+    held_output = state.X[jnp.array(OUTPUT_INDICES)] + noise_k
+    new_reason = _divergence_reason(state, solver_ok, scenario, spec)
+    just_diverged = alive & (new_reason > 0)
+    reason = jnp.where(just_diverged, new_reason, reason)
+    t_div = jnp.where(just_diverged, t, t_div)
+    alive = alive & ~just_diverged
+    # A diverged trajectory continues from its initial state, masked out, so that no NaN
+    # or inf enters the computation (nor its gradient).
+    safe_state = jax.tree.map(lambda a, b: jnp.where(alive, a, b), state, state0)
+    out, xi_ref, psi_ref = control(t, safe_state, scenario, spec)
+    X_hat = from_canonical(safe_state.observer.Z_hat)[0]
+    sample = metrics_lib.Sample(
+        t=t, X=safe_state.X, X_hat=X_hat, u=out.u,
+        xi_ref=xi_ref[0], psi_ref=psi_ref[0], hover_thrust=scenario.model.m * scenario.model.g,
+    )  # fmt: skip
+    new_acc = metrics_lib.update(acc, sample, scenario.metrics, spec.period)
+    acc = jax.tree.map(lambda a, b: jnp.where(alive, a, b), new_acc, acc)
+    record = None
+    if spec.save_trajectory:
+        nan = jnp.asarray(jnp.nan, X_hat.dtype)
+        record = jax.tree.map(
+            lambda v: jnp.where(alive, v, nan),
+            {
+                "X": safe_state.X,
+                "X_hat": X_hat,
+                "u": out.u,
+                "sigma": out.sigma,
+                "y_meas": held_output,
+                "reference": jnp.concatenate([xi_ref[0], psi_ref[:1]]),
+            },
+        )
+    return (state, alive, reason, t_div, solver_ok, acc), safe_state, held_output, record
 
-    def at_sample(carry, k, noise_k):
-        """Check, measure and record at t_k; return the (masked) state to integrate from."""
-        state, alive, reason, t_div, solver_ok, acc = carry
-        t = k * period
-        held_output = state.X[jnp.array(OUTPUT_INDICES)] + noise_k
-        new_reason = _divergence_reason(state, solver_ok, scenario, spec)
-        just_diverged = alive & (new_reason > 0)
-        reason = jnp.where(just_diverged, new_reason, reason)
-        t_div = jnp.where(just_diverged, t, t_div)
-        alive = alive & ~just_diverged
-        # A diverged trajectory continues from its initial state, masked out, so that no NaN
-        # or inf enters the computation (nor its gradient).
-        safe_state = jax.tree.map(lambda a, b: jnp.where(alive, a, b), state, state0)
-        out, xi_ref, psi_ref = control(t, safe_state, scenario, spec)
-        X_hat = from_canonical(safe_state.observer.Z_hat)[0]
-        sample = metrics_lib.Sample(
-            t=t, X=safe_state.X, X_hat=X_hat, u=out.u,
-            xi_ref=xi_ref[0], psi_ref=psi_ref[0], hover_thrust=hover_thrust,
-        )  # fmt: skip
-        new_acc = metrics_lib.update(acc, sample, scenario.metrics, period)
-        acc = jax.tree.map(lambda a, b: jnp.where(alive, a, b), new_acc, acc)
-        record = None
-        if spec.save_trajectory:
-            nan = jnp.asarray(jnp.nan, dtype)
-            record = jax.tree.map(
-                lambda v: jnp.where(alive, v, nan),
-                {
-                    "X": safe_state.X,
-                    "X_hat": X_hat,
-                    "u": out.u,
-                    "sigma": out.sigma,
-                    "y_meas": held_output,
-                    "reference": jnp.concatenate([xi_ref[0], psi_ref[:1]]),
-                },
-            )
-        return (state, alive, reason, t_div, solver_ok, acc), safe_state, held_output, record
+
+def simulate_batch(scenarios: Scenario, keys: PRNGKeyArray, spec: SimSpec) -> SimulationResult:
+    """Run a batch of closed-loop trajectories: the leading axis of every leaf and of ``keys``.
+
+    Pure; jit with ``spec`` static. Each trajectory's result depends only on its own scenario
+    and key, bit for bit, whatever the batch around it (for batches of two or more).
+    """
+    batch = keys.shape[0]
+    dtype = scenarios.X0.dtype
+    period = spec.period
+    noise = jax.vmap(lambda key, std: std * jax.random.normal(key, (spec.n_samples, 4), dtype))(
+        keys, scenarios.noise_std
+    )
+    scenarios = jax.tree.map(lambda leaf: jnp.moveaxis(leaf, 0, -1), scenarios)
+    noise = jnp.moveaxis(noise, 0, -1)  # (sample, output, batch)
+    state0 = lanes(initial_state)(scenarios)
+
+    def initial_carry(state0_one):
+        return (
+            state0_one,
+            jnp.asarray(True),
+            jnp.asarray(0),
+            jnp.asarray(jnp.nan, dtype),
+            jnp.asarray(True),
+            metrics_lib.init(dtype),
+        )
+
+    def at_sample(carry, t, noise_k):
+        return lanes(lambda c, n, s, s0: _sample_step(c, t, n, s, s0, spec))(
+            carry, noise_k, scenarios, state0
+        )
 
     def interval(carry, inputs):
         k, noise_k = inputs
-        carry, safe_state, held_output, record = at_sample(carry, k, noise_k)
+        carry, safe_state, held_output, record = at_sample(carry, k * period, noise_k)
         state, alive, reason, t_div, _, acc = carry
         next_state, ok = _integrate_period(
-            safe_state, k * period, scenario, held_output, noise_k, spec
+            safe_state, k * period, scenarios, held_output, noise_k, spec
         )
         state = jax.tree.map(lambda a, b: jnp.where(alive, a, b), next_state, state)
         return (state, alive, reason, t_div, ok, acc), record
 
-    carry = (
-        state0,
-        jnp.asarray(True),
-        jnp.asarray(0),
-        jnp.asarray(jnp.nan, dtype),
-        jnp.asarray(True),
-        metrics_lib.init(dtype),
-    )
+    carry = lanes(initial_carry)(state0)
     last = spec.n_samples - 1
     carry, records = jax.lax.scan(interval, carry, (jnp.arange(last, dtype=dtype), noise[:last]))
-    carry, _, _, last_record = at_sample(carry, jnp.asarray(last, dtype), noise[last])
+    carry, _, _, last_record = at_sample(carry, jnp.asarray(last, dtype) * period, noise[last])
     final_state, alive, reason, t_div, _, acc = carry
     if spec.save_trajectory:
         records = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last_record)
-    values = metrics_lib.finalize(
-        acc, ~alive, reason, t_div, spec.t_final, scenario.metrics, period, scenario.noise_std
-    )
-    return SimulationResult(metrics=values, final_state=final_state, trajectory=records)
+        records = jax.tree.map(lambda leaf: jnp.moveaxis(leaf, -1, 0), records)
+    values = lanes(
+        lambda a, alive_, reason_, t_div_, s: metrics_lib.finalize(
+            a, ~alive_, reason_, t_div_, spec.t_final, s.metrics, period, s.noise_std
+        )
+    )(acc, alive, reason, t_div, scenarios)
+    result = SimulationResult(metrics=values, final_state=final_state, trajectory=None)
+    result = jax.tree.map(lambda leaf: jnp.moveaxis(leaf, -1, 0), result)
+    assert batch == jax.tree.leaves(result.metrics)[0].shape[0]
+    return SimulationResult(result.metrics, result.final_state, records)
+
+
+def simulate(scenario: Scenario, key: PRNGKeyArray, spec: SimSpec) -> SimulationResult:
+    """Run one closed-loop trajectory (a batch of one of :func:`simulate_batch`).
+
+    Pure; jit with ``spec`` static. For many trajectories call :func:`simulate_batch`, which
+    vectorises far better than ``jax.vmap`` of this function.
+    """
+    batched = simulate_batch(jax.tree.map(lambda leaf: leaf[None], scenario), key[None], spec)
+    return jax.tree.map(lambda leaf: leaf[0], batched)
 
 
 simulate_jit = jax.jit(simulate, static_argnames="spec")
+simulate_batch_jit = jax.jit(simulate_batch, static_argnames="spec")

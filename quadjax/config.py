@@ -153,7 +153,7 @@ class InitialConfig(_Section):
 
 class SimConfig(_Section):
     t_final: Positive = 10.0
-    dt: Positive = 0.005  # RK4 at 5 ms: median final-position error 7e-4 m (results/benchmark)
+    dt: Positive = 0.0025  # RK4 at 2.5 ms: final-position error under 1e-3 m (results/benchmark)
     solver: Literal[tuple(SOLVERS)] = "rk4"  # type: ignore[valid-type]
     rtol: Positive | None = None
     atol: Positive | None = None

@@ -13,7 +13,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .plant import QuadrotorParams, thrust_direction
+from .plant import Attitude, QuadrotorParams, thrust_direction
 from .small_linalg import dot
 
 Switching = Literal["sign", "tanh", "sat"]
@@ -55,23 +55,26 @@ def switching_function(sigma, k0, kind: Switching):
     raise ValueError(f"unknown switching function {kind!r}")
 
 
-def thrust_direction_partials(phi, theta):
+def thrust_direction_partials(att: Attitude):
     r"""$\partial w/\partial\theta$ and $\partial w/\partial\phi$ of $w = (s_\theta, -c_\theta s_\phi, c_\theta c_\phi)$."""
-    cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
+    sf, cf, st, ct = att
     w_theta = jnp.stack([ct, st * sf, -st * cf])
-    w_phi = jnp.stack([jnp.zeros_like(phi), -ct * cf, -ct * sf])
+    w_phi = jnp.stack([jnp.zeros_like(sf), -ct * cf, -ct * sf])
     return w_theta, w_phi
 
 
-def position_jerk(X: Float[Array, "12"], u1, u1_dot, model: QuadrotorParams):
-    r"""$\xi^{(3)} = \dot w\,u_1/m + w\,\dot u_1/m$, eq. (11), with $\dot w = w_\theta\dot\theta + w_\phi\dot\phi$."""
-    phi, theta, phi_dot, theta_dot = X[6], X[7], X[9], X[10]
-    w_theta, w_phi = thrust_direction_partials(phi, theta)
+def position_jerk(X: Float[Array, "12"], att: Attitude, u1, u1_dot, model: QuadrotorParams):
+    r"""$\xi^{(3)} = \dot w\,u_1/m + w\,\dot u_1/m$, eq. (11), with $\dot w = w_\theta\dot\theta + w_\phi\dot\phi$.
+
+    ``att`` holds the sines and cosines of the angles in ``X`` (see :class:`~quadjax.plant.Attitude`).
+    """
+    phi_dot, theta_dot = X[9], X[10]
+    w_theta, w_phi = thrust_direction_partials(att)
     w_dot = w_theta * theta_dot + w_phi * phi_dot
-    return (w_dot * u1 + thrust_direction(phi, theta) * u1_dot) / model.m
+    return (w_dot * u1 + thrust_direction(att) * u1_dot) / model.m
 
 
-def snap_coefficients(X: Float[Array, "12"], u1, model: QuadrotorParams):
+def snap_coefficients(X: Float[Array, "12"], att: Attitude, u1, model: QuadrotorParams):
     r"""$\beta(X, u_1)$, $\alpha_1(X)$, $\alpha_2(X)$ of eq. (12), corrected (errata b, c).
 
     $\xi^{(4)} = \beta\,[\bar u_1, \ddot\theta, \ddot\phi]^T + \alpha_1 u_1 + \alpha_2 \dot u_1$ with
@@ -79,14 +82,14 @@ def snap_coefficients(X: Float[Array, "12"], u1, model: QuadrotorParams):
     multiply $\ddot\theta$ and $\ddot\phi$, not $\bar u_2 = \ddot\phi$, $\bar u_3 = \ddot\theta$),
     $\alpha_2 = \tfrac2m \dot w$ and $\alpha_1 = \tfrac1m \ddot w|_{\ddot\eta = 0}$.
     """
-    phi, theta, phi_dot, theta_dot = X[6], X[7], X[9], X[10]
-    cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
-    w = thrust_direction(phi, theta)
-    w_theta, w_phi = thrust_direction_partials(phi, theta)
+    phi_dot, theta_dot = X[9], X[10]
+    sf, cf, st, ct = att
+    w = thrust_direction(att)
+    w_theta, w_phi = thrust_direction_partials(att)
     beta = jnp.stack([w, u1 * w_theta, u1 * w_phi], axis=1) / model.m
     w_dot = w_theta * theta_dot + w_phi * phi_dot
     alpha2 = 2.0 * w_dot / model.m
-    zero = jnp.zeros_like(phi)
+    zero = jnp.zeros_like(sf)
     w_tt = jnp.stack([-st, ct * sf, -ct * cf])
     w_tp = jnp.stack([zero, st * cf, st * sf])
     w_pp = jnp.stack([zero, ct * sf, -ct * cf])
@@ -94,29 +97,30 @@ def snap_coefficients(X: Float[Array, "12"], u1, model: QuadrotorParams):
     return beta, alpha1, alpha2
 
 
-def solve_snap_equation(X: Float[Array, "12"], u1, rhs: Float[Array, "3"], model: QuadrotorParams):
+def solve_snap_equation(att: Attitude, u1, rhs: Float[Array, "3"], model: QuadrotorParams):
     r"""$[\bar u_1, \ddot\theta_c, \ddot\phi_c] = \beta^{-1}(X, u_1)\,r$ in closed form.
 
     The columns $w$, $w_\theta$, $w_\phi$ of $m\beta$ are orthogonal with norms 1, 1 and
     $c_\theta$, hence $\det\beta = -u_1^2 c_\theta / m^3$ and
     $\beta^{-1} r = m\,(w\cdot r,\; w_\theta\cdot r / u_1,\; w_\phi\cdot r / (u_1 c_\theta^2))$.
     """
-    phi, theta = X[6], X[7]
-    w = thrust_direction(phi, theta)
-    w_theta, w_phi = thrust_direction_partials(phi, theta)
+    w = thrust_direction(att)
+    w_theta, w_phi = thrust_direction_partials(att)
     return model.m * jnp.stack(
-        [dot(w, rhs), dot(w_theta, rhs) / u1, dot(w_phi, rhs) / (u1 * jnp.cos(theta) ** 2)]
+        [dot(w, rhs), dot(w_theta, rhs) / u1, dot(w_phi, rhs) / (u1 * att.c_theta**2)]
     )
 
 
-def tracking_errors(X: Float[Array, "12"], u1, u1_dot, xi_ref, psi_ref, model: QuadrotorParams):
+def tracking_errors(
+    X: Float[Array, "12"], att: Attitude, u1, u1_dot, xi_ref, psi_ref, model: QuadrotorParams
+):
     r"""Position errors $(\varepsilon, \dot\varepsilon, \ddot\varepsilon, \dddot\varepsilon)$ (4, 3) and yaw $(\varepsilon_\psi, \dot\varepsilon_\psi)$.
 
     ``xi_ref`` holds $\xi_d$ and its derivatives up to order 4 (shape 5 x 3), ``psi_ref`` holds
     $\psi_d, \dot\psi_d, \ddot\psi_d$. Uses $\ddot\xi = (u_1/m) w - g e_3$ and eq. (11).
     """
-    accel = thrust_direction(X[6], X[7]) * u1 / model.m - jnp.array([0.0, 0.0, 1.0]) * model.g
-    xi_derivs = jnp.stack([X[0:3], X[3:6], accel, position_jerk(X, u1, u1_dot, model)])
+    accel = thrust_direction(att) * u1 / model.m - jnp.array([0.0, 0.0, 1.0]) * model.g
+    xi_derivs = jnp.stack([X[0:3], X[3:6], accel, position_jerk(X, att, u1, u1_dot, model)])
     eps_xi = xi_derivs - xi_ref[:4]
     eps_psi = jnp.stack([X[8], X[11]]) - psi_ref[:2]
     return eps_xi, eps_psi
@@ -143,6 +147,7 @@ class ControlOutput(eqx.Module):
 
 def sliding_mode_control(
     X: Float[Array, "12"],
+    att: Attitude,
     thrust: Float[Array, "2"],
     xi_ref: Float[Array, "5 3"],
     psi_ref: Float[Array, "3"],
@@ -161,19 +166,19 @@ def sliding_mode_control(
     belong. With true states and model = plant this gives $\dot\sigma = -k\,\mathrm{sw}(\sigma)$.
 
     ``thrust`` is the controller state $(u_1, \dot u_1)$; ``X`` the state it acts on (the
-    estimate under output feedback).
+    estimate under output feedback) and ``att`` the sines and cosines of its angles.
     """
     u1, u1_dot = thrust
-    eps_xi, eps_psi = tracking_errors(X, u1, u1_dot, xi_ref, psi_ref, model)
+    eps_xi, eps_psi = tracking_errors(X, att, u1, u1_dot, xi_ref, psi_ref, model)
     sigma = sliding_surfaces(eps_xi, eps_psi, gains)
     sw = switching_function(sigma, gains.k0, switching)
     l1, l2, l3 = gains.lambda_xi
-    _, alpha1, alpha2 = snap_coefficients(X, u1, model)
+    _, alpha1, alpha2 = snap_coefficients(X, att, u1, model)
     snap_command = (
         xi_ref[4] - l3 * eps_xi[3] - l2 * eps_xi[2] - l1 * eps_xi[1] - gains.k_xi * sw[:3]
     )
     u1_ddot, theta_ddot_c, phi_ddot_c = solve_snap_equation(
-        X, u1, snap_command - alpha1 * u1 - alpha2 * u1_dot, model
+        att, u1, snap_command - alpha1 * u1 - alpha2 * u1_dot, model
     )
     psi_ddot_c = psi_ref[2] - gains.lambda_psi * eps_psi[1] - gains.k_psi * sw[3]
     phi_dot, theta_dot, psi_dot = X[9], X[10], X[11]

@@ -14,8 +14,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from .plant import QuadrotorParams
-from .small_linalg import matvec
+from .plant import Attitude, QuadrotorParams
 
 LATERAL_BLOCKS = (slice(0, 4), slice(4, 8))
 VERTICAL_BLOCKS = (slice(8, 10), slice(10, 12))
@@ -57,8 +56,8 @@ def canonical_in_domain(Z: Float[Array, "12"]) -> Bool[Array, ""]:
     return (jnp.abs(sin_theta) <= s_max) & (jnp.abs(Z[6]) <= s_max * cos_theta)
 
 
-def attitude_trig(Z: Float[Array, "12"]):
-    r"""$(s_\theta, c_\theta, s_\phi, c_\phi)$ of the attitude encoded in $\mathcal Z$, clipped to the domain.
+def attitude_trig(Z: Float[Array, "12"]) -> Attitude:
+    r"""The sines and cosines of the attitude encoded in $\mathcal Z$, clipped to the domain.
 
     $s_\theta = \mathcal Z_{13}$, $c_\theta = \sqrt{1 - s_\theta^2}$, $s_\phi = -\mathcal Z_{23}/c_\theta$,
     $c_\phi = \sqrt{1 - s_\phi^2}$: the sines and cosines of $\Phi^{-1}$'s angles without any
@@ -68,7 +67,7 @@ def attitude_trig(Z: Float[Array, "12"]):
     st = jnp.clip(Z[2], -s_max, s_max)
     ct = jnp.sqrt(1.0 - st**2)
     sf = jnp.clip(-Z[6] / ct, -s_max, s_max)
-    return st, ct, sf, jnp.sqrt(1.0 - sf**2)
+    return Attitude(s_phi=sf, c_phi=jnp.sqrt(1.0 - sf**2), s_theta=st, c_theta=ct)
 
 
 def from_canonical(Z: Float[Array, "12"]) -> tuple[Float[Array, "12"], Bool[Array, ""]]:
@@ -82,7 +81,7 @@ def from_canonical(Z: Float[Array, "12"]) -> tuple[Float[Array, "12"], Bool[Arra
     $\pm\sin(\text{MAX\_INVERTIBLE\_ANGLE})$, so X stays finite; callers must act on
     ``in_domain`` (the closed loop flags the trajectory as diverged).
     """
-    st, ct, sf, cf = attitude_trig(Z)
+    sf, cf, st, ct = attitude_trig(Z)
     theta, phi = jnp.arcsin(st), jnp.arcsin(sf)
     theta_dot = Z[3] / ct
     phi_dot = (theta_dot * st * sf - Z[7]) / (ct * cf)
@@ -92,27 +91,41 @@ def from_canonical(Z: Float[Array, "12"]) -> tuple[Float[Array, "12"], Bool[Arra
     return X, canonical_in_domain(Z)
 
 
-def lateral_block_matrix(u1: Float[Array, ""], model: QuadrotorParams) -> Float[Array, "4 4"]:
-    r"""$A_1(u) = A_2(u)$ of eqs. (3)-(4), corrected (erratum a).
+def lateral_block_superdiagonal(u1: Float[Array, ""], model: QuadrotorParams) -> Float[Array, "3"]:
+    r"""$A_1(u) = A_2(u)$ of eqs. (3)-(4), corrected (erratum a), as its superdiagonal $(1, u_1/m, 1)$.
 
     The printed matrix puts $u_1/m$ in row 1; since $\dot{\mathcal Z}_{12} = (u_1/m)\mathcal
     Z_{13}$ it belongs to row 2, column 3:
-    $A_1 = [[0,1,0,0],[0,0,u_1/m,0],[0,0,0,1],[0,0,0,0]]$.
+    $A_1 = [[0,1,0,0],[0,0,u_1/m,0],[0,0,0,1],[0,0,0,0]]$. Every other entry is zero, so the
+    blocks are stored and multiplied as superdiagonals (see :func:`shift_matrix`).
     """
-    zero, one = jnp.zeros_like(u1), jnp.ones_like(u1)
-    return jnp.array(
-        [
-            [zero, one, zero, zero],
-            [zero, zero, u1 / model.m, zero],
-            [zero, zero, zero, one],
-            [zero, zero, zero, zero],
-        ]
-    )
+    one = jnp.ones_like(u1)
+    return jnp.stack([one, u1 / model.m, one])
+
+
+def vertical_block_superdiagonal() -> Float[Array, "1"]:
+    r"""$A_3 = A_4 = [[0, 1], [0, 0]]$ of eq. (5), as its superdiagonal."""
+    return jnp.ones(1)
+
+
+def shift_matrix(superdiagonal: Float[Array, " n1"]) -> Float[Array, "n n"]:
+    """The dense matrix whose only nonzero entries are ``superdiagonal`` (just above the diagonal)."""
+    return jnp.diag(superdiagonal, k=1)
+
+
+def shift_matvec(superdiagonal: Float[Array, " n1"], z: Float[Array, " n"]) -> Float[Array, " n"]:
+    r"""``shift_matrix(superdiagonal) @ z`` without the zeros: $(a_0 z_1, \ldots, a_{n-2} z_{n-1}, 0)$."""
+    return jnp.concatenate([superdiagonal * z[1:], jnp.zeros_like(z[:1])])
+
+
+def lateral_block_matrix(u1: Float[Array, ""], model: QuadrotorParams) -> Float[Array, "4 4"]:
+    """$A_1(u) = A_2(u)$ as a dense matrix (see :func:`lateral_block_superdiagonal`)."""
+    return shift_matrix(lateral_block_superdiagonal(u1, model))
 
 
 def vertical_block_matrix() -> Float[Array, "2 2"]:
-    r"""$A_3 = A_4 = [[0, 1], [0, 0]]$ of eq. (5)."""
-    return jnp.array([[0.0, 1.0], [0.0, 0.0]])
+    """$A_3 = A_4$ as a dense matrix (see :func:`vertical_block_superdiagonal`)."""
+    return shift_matrix(vertical_block_superdiagonal())
 
 
 def canonical_matrix(u1: Float[Array, ""], model: QuadrotorParams) -> Float[Array, "12 12"]:
@@ -147,7 +160,7 @@ def canonical_nonlinearity(
     phi_dot, theta_dot, psi_dot = X[9], X[10], X[11]
     a1, a2, a3 = model.a_coeffs
     b1, b2, b3 = model.b_coeffs
-    st, ct, sf, cf = attitude_trig(Z)
+    sf, cf, st, ct = attitude_trig(Z)
     phi_ddot = a1 * theta_dot * psi_dot + b1 * u[1]
     theta_ddot = a2 * phi_dot * psi_dot + b2 * u[2]
     phi14 = theta_ddot * ct - theta_dot**2 * st
@@ -167,9 +180,9 @@ def canonical_vector_field(
     Z: Float[Array, "12"], u: Float[Array, "4"], model: QuadrotorParams
 ) -> Float[Array, "12"]:
     r"""$\dot{\mathcal Z} = A(u)\mathcal Z + \varphi(\mathcal Z, u)$, eq. (6), using the block structure."""
-    lateral, vertical = lateral_block_matrix(u[0], model), vertical_block_matrix()
+    lateral, vertical = lateral_block_superdiagonal(u[0], model), vertical_block_superdiagonal()
     linear = jnp.concatenate(
-        [matvec(lateral, Z[LATERAL_BLOCKS[0]]), matvec(lateral, Z[LATERAL_BLOCKS[1]])]
-        + [matvec(vertical, Z[VERTICAL_BLOCKS[0]]), matvec(vertical, Z[VERTICAL_BLOCKS[1]])]
+        [shift_matvec(lateral, Z[block]) for block in LATERAL_BLOCKS]
+        + [shift_matvec(vertical, Z[block]) for block in VERTICAL_BLOCKS]
     )
     return linear + canonical_nonlinearity(Z, u, model)

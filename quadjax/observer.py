@@ -21,11 +21,10 @@ from .coordinates import (
     LATERAL_BLOCKS,
     VERTICAL_BLOCKS,
     canonical_vector_field,
-    lateral_block_matrix,
-    vertical_block_matrix,
+    lateral_block_superdiagonal,
+    vertical_block_superdiagonal,
 )
 from .plant import QuadrotorParams
-from .small_linalg import matmul
 
 
 class ObserverGains(eqx.Module):
@@ -48,15 +47,30 @@ def initial_observer_state(Z_hat0: Float[Array, "12"], gains: ObserverGains) -> 
     )
 
 
-def riccati_rhs(P: Float[Array, "n n"], A: Float[Array, "n n"], theta) -> Float[Array, "n n"]:
+def riccati_rhs(P: Float[Array, "n n"], a: Float[Array, " n1"], theta) -> Float[Array, "n n"]:
     r"""$\dot P = \Theta P + A P + P A^T - P C^T C P$ with $C = [1, 0, \ldots, 0]$ (eq. 8 in $P = S^{-1}$).
 
-    Equivalent to eq. (8): $\dot P = -P \dot S P$. The right-hand side is returned exactly
-    symmetric: the $\Theta P$ term would otherwise amplify round-off asymmetry of $P$ like
-    $e^{\Theta t}$ (the antisymmetric part of the unsymmetrised equation is unstable).
+    Equivalent to eq. (8): $\dot P = -P \dot S P$. The block $A$ is given by its superdiagonal
+    ``a`` (its only nonzero entries), so that entrywise
+    $\dot P_{ij} = \Theta P_{ij} + a_i P_{i+1,j} + a_j P_{i,j+1} - P_{i0} P_{j0}$ (terms past the
+    last row or column are zero). The upper triangle is computed and mirrored: the result is
+    exactly symmetric, which matters because the $\Theta P$ term would otherwise amplify
+    round-off asymmetry of $P$ like $e^{\Theta t}$ (the antisymmetric part is unstable).
     """
-    rhs = theta * P + matmul(A, P) + matmul(P, A.T) - P[:, 0:1] * P[0:1, :]
-    return 0.5 * (rhs + rhs.T)
+    n = P.shape[0]
+
+    def entry(i, j):
+        value = theta * P[i, j] - P[i, 0] * P[j, 0]
+        if i + 1 < n:
+            value = value + a[i] * P[i + 1, j]
+        if j + 1 < n:
+            value = value + a[j] * P[i, j + 1]
+        return value
+
+    upper = {(i, j): entry(i, j) for i in range(n) for j in range(i, n)}
+    return jnp.stack(
+        [jnp.stack([upper[min(i, j), max(i, j)] for j in range(n)]) for i in range(n)]
+    )
 
 
 def observer_gain(P: Float[Array, "n n"]) -> Float[Array, " n"]:
@@ -87,6 +101,8 @@ def observer_vector_field(
     Z_hat_dot = canonical_vector_field(Z_hat, u, model) - correction
     return ObserverState(
         Z_hat=Z_hat_dot,
-        P_lateral=riccati_rhs(state.P_lateral, lateral_block_matrix(u[0], model), gains.theta),
-        P_vertical=riccati_rhs(state.P_vertical, vertical_block_matrix(), gains.theta),
+        P_lateral=riccati_rhs(
+            state.P_lateral, lateral_block_superdiagonal(u[0], model), gains.theta
+        ),
+        P_vertical=riccati_rhs(state.P_vertical, vertical_block_superdiagonal(), gains.theta),
     )

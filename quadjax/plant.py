@@ -9,6 +9,8 @@ Inputs $u = [T, \tau_\phi, \tau_\theta, \tau_\psi]$ (total thrust and airframe t
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -65,15 +67,28 @@ class Disturbance(eqx.Module):
     torque: Float[Array, "3"]  # torque on (phi, theta, psi) (N m)
 
 
-def thrust_direction(phi, theta) -> Float[Array, "3"]:
+class Attitude(NamedTuple):
+    """Sines and cosines of roll and pitch: all that the model uses of these two angles."""
+
+    s_phi: Float[Array, ""]
+    c_phi: Float[Array, ""]
+    s_theta: Float[Array, ""]
+    c_theta: Float[Array, ""]
+
+
+def attitude_of(X: Float[Array, "12"]) -> Attitude:
+    """The :class:`Attitude` of a state (computing its sines and cosines)."""
+    phi, theta = X[6], X[7]
+    return Attitude(jnp.sin(phi), jnp.cos(phi), jnp.sin(theta), jnp.cos(theta))
+
+
+def thrust_direction(att: Attitude) -> Float[Array, "3"]:
     r"""Unit thrust direction $w(\eta) = (s_\theta, -c_\theta s_\phi, c_\theta c_\phi)$.
 
     It is the third column of the rotation matrix $R(\eta)$ of section 2, so that
     $\ddot\xi = (u_1/m)\,w - g e_3$ (eq. 1).
     """
-    return jnp.stack(
-        [jnp.sin(theta), -jnp.cos(theta) * jnp.sin(phi), jnp.cos(theta) * jnp.cos(phi)]
-    )
+    return jnp.stack([att.s_theta, -att.c_theta * att.s_phi, att.c_theta * att.c_phi])
 
 
 def rotation_matrix(eta: Float[Array, "3"]) -> Float[Array, "3 3"]:
@@ -106,11 +121,10 @@ def plant_vector_field(
 
     An optional :class:`Disturbance` adds $F/m$ to $\ddot\xi$ and $b_i\tau_{d,i}$ to $\ddot\eta$.
     """
-    phi, theta = X[6], X[7]
     phi_dot, theta_dot, psi_dot = X[9], X[10], X[11]
     a1, a2, a3 = params.a_coeffs
     b1, b2, b3 = params.b_coeffs
-    accel = thrust_direction(phi, theta) * u[0] / params.m - jnp.array([0.0, 0.0, 1.0]) * params.g
+    accel = thrust_direction(attitude_of(X)) * u[0] / params.m - jnp.array([0.0, 0.0, 1.0]) * params.g
     angular_accel = jnp.stack(
         [
             a1 * theta_dot * psi_dot + b1 * u[1],

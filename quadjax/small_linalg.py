@@ -15,13 +15,3 @@ def dot(a, b):
     for i in range(1, a.shape[-1]):
         total = total + a[..., i] * b[..., i]
     return total
-
-
-def matvec(A, x):
-    """$A x$ for a small matrix."""
-    return jnp.stack([dot(A[i], x) for i in range(A.shape[0])])
-
-
-def matmul(A, B):
-    """$A B$ for small matrices."""
-    return jnp.stack([matvec(B.T, A[i]) for i in range(A.shape[0])])

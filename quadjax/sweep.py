@@ -1,4 +1,4 @@
-"""The sweep engine: one compiled, vmapped kernel per study, run chunk by chunk.
+"""The sweep engine: one compiled, batched kernel per study, run chunk by chunk.
 
 Trajectories are numbered in C order of (grid point, seed). Chunks of consecutive trajectories
 are sharded over the local devices along the batch axis; with several processes
@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import store
-from .closed_loop import Scenario, simulate
+from .closed_loop import Scenario, simulate_batch
 from .metrics import DIVERGENCE_REASONS, METRIC_UNITS
 from .small_linalg import dot
 from .study import Study, resolved_yaml
@@ -69,17 +69,47 @@ def trajectory_setup(study: Study) -> Callable:
     return setup
 
 
-def make_kernel(study: Study) -> Callable:
+# Trajectories integrated side by side on one device. The loop's working set grows with it;
+# at a few hundred it still fits in a CPU core's cache (on 2 cores: 256 per device ran 1.5x
+# faster than 2048). Larger batches are run as a sequence of such sub-batches.
+SUB_BATCH = 256
+
+
+def in_sub_batches(fn: Callable, max_batch: int = SUB_BATCH) -> Callable:
+    """``fn`` over a batch (leading axis of every argument), run ``max_batch`` at most at a time.
+
+    The batch is cut into equal sub-batches (padded by repeating its last entry), evaluated one
+    after the other by ``lax.map``. Trajectories are independent, so results do not change.
+    """
+
+    def batched(*args):
+        n = jax.tree.leaves(args)[0].shape[0]
+        count = math.ceil(n / max_batch)
+        if count <= 1:
+            return fn(*args)
+        size = math.ceil(n / count)
+
+        def split(leaf):
+            pad = jnp.repeat(leaf[-1:], count * size - n, axis=0)
+            return jnp.concatenate([leaf, pad]).reshape(count, size, *leaf.shape[1:])
+
+        out = jax.lax.map(lambda chunk: fn(*chunk), jax.tree.map(split, args))
+        return jax.tree.map(lambda leaf: leaf.reshape(count * size, *leaf.shape[2:])[:n], out)
+
+    return batched
+
+
+def make_kernel(study: Study, sub_batch: int = SUB_BATCH) -> Callable:
     """``kernel(scenarios, error_bounds, seed_index) -> {name: (batch,) array}``, jit-compiled."""
     spec = study.scenarios[0].to_spec()
     names = outcome_names(study)
     setup = trajectory_setup(study)
 
-    def one(scenario: Scenario, error_bounds, seed_index):
-        metrics = simulate(*setup(scenario, error_bounds, seed_index), spec).metrics
+    def kernel(scenarios: Scenario, error_bounds, seed_index):
+        metrics = simulate_batch(*jax.vmap(setup)(scenarios, error_bounds, seed_index), spec).metrics
         return {name: metrics[name] for name in names}
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(in_sub_batches(kernel, sub_batch))
 
 
 def kept_trajectories(study: Study):
@@ -94,7 +124,7 @@ def kept_trajectories(study: Study):
     scenarios = stacked_scenarios(study)
     point = np.repeat(np.arange(study.n_points), keep)
     seed = np.tile(np.arange(keep), study.n_points)
-    run = jax.jit(jax.vmap(lambda s, b, i: simulate(*setup(s, b, i), spec).trajectory))
+    run = jax.jit(lambda s, b, i: simulate_batch(*jax.vmap(setup)(s, b, i), spec).trajectory)
     records = jax.device_get(
         run(jax.tree.map(lambda leaf: leaf[point], scenarios), study.error_bounds[point], seed)
     )
@@ -159,7 +189,7 @@ def run_sweep(
     # At least 2 trajectories per device: XLA compiles a batch of one as scalar code, whose
     # rounding differs from the vectorised code used for every larger batch.
     per_device = max(2, math.ceil(min(chunk_size, study.n_trajectories) / len(devices)))
-    chunk_size = per_device * len(devices)
+    chunk_size = per_device * len(devices)  # a resumed sweep keeps the chunk size it started with
     n_total = study.n_trajectories
 
     with store.lock(out, process_index):
@@ -195,15 +225,39 @@ def run_sweep(
     return SweepReport(out, n_total, computed, wall, dataset_path)
 
 
+def compile_per_device(jitted: Callable, example_args: tuple, devices) -> list:
+    """``jitted`` compiled for each device, for arguments shaped like ``example_args``.
+
+    Tracing and lowering are shared; XLA compiles the copies in parallel threads. Every copy is
+    the same single-device program, so a trajectory's result does not depend on its device.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from jax.sharding import SingleDeviceSharding
+
+    def lowered(device):
+        sharding = SingleDeviceSharding(device)
+        specs = jax.tree.map(
+            lambda leaf: jax.ShapeDtypeStruct(np.shape(leaf), leaf.dtype, sharding=sharding),
+            example_args,
+        )
+        return jitted.trace(*specs).lower()
+
+    lowerings = [lowered(device) for device in devices]
+    with ThreadPoolExecutor(len(lowerings)) as pool:
+        return list(pool.map(lambda lowering: lowering.compile(), lowerings))
+
+
 class _ChunkRunner:
     """Evaluates chunks of consecutive trajectory indices on the local devices."""
 
     def __init__(self, study: Study, devices, chunk_size: int, spmd: bool):
-        if chunk_size % len(devices):
-            raise ValueError("the chunk size must be a multiple of the device count")
         self.study, self.devices, self.chunk_size, self.spmd = study, devices, chunk_size, spmd
+        # Every device gets the same number (at least 2) of trajectories; chunks are padded.
+        self.per_device = max(2, math.ceil(chunk_size / len(devices)))
         self.scenarios = stacked_scenarios(study)
         self.kernel = make_kernel(study)
+        self.executables = None
         if spmd:
             from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -212,7 +266,7 @@ class _ChunkRunner:
 
     def inputs(self, start: int, stop: int):
         n_seeds = self.study.config.n_seeds
-        index = _padded(np.arange(start, stop), self.chunk_size)
+        index = _padded(np.arange(start, stop), self.per_device * len(self.devices))
         point = index // n_seeds
         return (
             jax.tree.map(lambda leaf: leaf[point], self.scenarios),
@@ -225,15 +279,19 @@ class _ChunkRunner:
         if self.spmd:
             outcome = jax.device_get(self.kernel(*jax.device_put(inputs, self.sharding)))
         else:
-            size = self.chunk_size // len(self.devices)
+            size = self.per_device
+            slices = [
+                jax.tree.map(lambda leaf, i=i: leaf[i * size : (i + 1) * size], inputs)
+                for i in range(len(self.devices))
+            ]
+            if self.executables is None:
+                self.executables = compile_per_device(self.kernel, slices[0], self.devices)
             pending = [
-                self.kernel(*jax.device_put(
-                    jax.tree.map(lambda leaf, i=i: leaf[i * size : (i + 1) * size], inputs), device
-                ))
-                for i, device in enumerate(self.devices)
-            ]  # fmt: skip
-            slices = jax.device_get(pending)
-            outcome = {k: np.concatenate([part[k] for part in slices]) for k in slices[0]}
+                executable(*jax.device_put(part, device))
+                for executable, part, device in zip(self.executables, slices, self.devices)
+            ]
+            parts = jax.device_get(pending)
+            outcome = {k: np.concatenate([part[k] for part in parts]) for k in parts[0]}
         return {name: np.asarray(values)[: stop - start] for name, values in outcome.items()}
 
     def run(self, out: Path, todo: list[int], names, progress, on_chunk) -> int:

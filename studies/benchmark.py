@@ -41,6 +41,33 @@ def paper(*overrides):
     return cfg, cfg.to_scenario(), cfg.to_spec()
 
 
+def broadcast(scenario, n):
+    return jax.tree.map(lambda leaf: jnp.broadcast_to(leaf, (n, *jnp.shape(leaf))), scenario)
+
+
+def device_runner(scenario, spec, batch, output=lambda result: result.metrics["iae_position"]):
+    """``run(keys)`` over ``batch`` noise keys the way sweeps run: split over the local devices
+    (at least 2 trajectories each), one compiled single-device program per device, in
+    sub-batches of at most ``quadjax.sweep.SUB_BATCH``."""
+    from quadjax.sweep import compile_per_device, in_sub_batches
+
+    devices = jax.local_devices()[: max(1, min(jax.local_device_count(), batch // 2))]
+    size = -(-batch // len(devices))
+    program = jax.jit(
+        in_sub_batches(lambda keys: output(cl.simulate_batch(broadcast(scenario, len(keys)), keys, spec)))
+    )
+    example = jax.random.split(jax.random.key(0), size)
+    executables = compile_per_device(program, (example,), devices)
+
+    def run(keys):
+        parts = [jax.device_put(keys[i * size : (i + 1) * size], d) for i, d in enumerate(devices)]
+        return jnp.concatenate(
+            [jax.device_get(x) for x in [f(p) for f, p in zip(executables, parts)]]
+        )
+
+    return run
+
+
 def timed(fn, *args, repeats=1):
     """Best wall time of ``repeats`` calls (after one warm-up call)."""
     jax.block_until_ready(fn(*args))
@@ -52,15 +79,11 @@ def timed(fn, *args, repeats=1):
     return best
 
 
-def batched_metrics(scenario, spec):
-    return jax.jit(jax.vmap(lambda key: cl.simulate(scenario, key, spec).metrics["iae_position"]))
-
-
 def throughput(batches):
     _, scenario, spec = paper()
-    run = batched_metrics(scenario, spec)
     rows = []
     for batch in batches:
+        run = device_runner(scenario, spec, batch)
         keys = jax.random.split(jax.random.key(0), batch)
         seconds = timed(run, keys, repeats=2 if batch <= 1024 else 1)
         rows.append({"batch": batch, "seconds": seconds, "trajectories_per_s": batch / seconds})
@@ -69,20 +92,20 @@ def throughput(batches):
 
 
 COMPILE_SCRIPT = """
-import time
+import sys, time
 start = time.perf_counter()
 import jax, quadjax
 from quadjax import closed_loop as cl
 jax.config.update("jax_compilation_cache_dir", {cache!r})
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+sys.path.insert(0, {here!r})
+from benchmark import device_runner
 cfg = quadjax.load_scenario(None, {horizon!r})
 scenario, spec = cfg.to_scenario(), cfg.to_spec()
-run = jax.jit(jax.vmap(lambda k: cl.simulate(scenario, k, spec).metrics["iae_position"]))
-keys = jax.random.split(jax.random.key(0), 64)
 t0 = time.perf_counter()
-compiled = run.lower(keys).compile()
+run = device_runner(scenario, spec, 64)
 t1 = time.perf_counter()
-jax.block_until_ready(compiled(keys))
+jax.block_until_ready(run(jax.random.split(jax.random.key(0), 64)))
 print({{"import_s": t0 - start, "compile_s": t1 - t0, "first_result_s": time.perf_counter() - start}})
 """
 
@@ -90,7 +113,7 @@ print({{"import_s": t0 - start, "compile_s": t1 - t0, "first_result_s": time.per
 def compile_times():
     """Cold compile (empty cache) and warm start (cache filled), each in a fresh process."""
     with tempfile.TemporaryDirectory() as cache:
-        script = COMPILE_SCRIPT.format(cache=cache, horizon=HORIZON)
+        script = COMPILE_SCRIPT.format(cache=cache, horizon=HORIZON, here=str(HERE))
         results = []
         for _ in range(2):
             proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
@@ -126,17 +149,24 @@ def sweep_memory(n_trajectories, horizon_s, chunk_size=1024):
             capture_output=True, text=True,
         )  # fmt: skip
         result = eval(proc.stdout.strip().splitlines()[-1])  # noqa: S307 (our own dict)
-    result.update(n_trajectories=n_trajectories, horizon_s=horizon_s)
-    print(f"  {n_trajectories} trajectories ({horizon_s} s): peak {result['peak_gb']:.2f} GB")
+    result.update(n_trajectories=n_trajectories, horizon_s=horizon_s,
+                  trajectories_per_s=n_trajectories / result["wall_s"])  # fmt: skip
+    print(
+        f"  {n_trajectories} trajectories ({horizon_s} s): peak {result['peak_gb']:.2f} GB, "
+        f"{result['wall_s']:.0f} s ({result['trajectories_per_s']:.0f} trajectories/s)"
+    )
     return result
 
 
 def final_positions(scenario, spec, keys):
-    run = jax.jit(jax.vmap(lambda key: cl.simulate(scenario, key, spec).final_state.X[:3]))
+    run = device_runner(scenario, spec, len(keys), lambda result: result.final_state.X[:, :3])
     return run, run(keys)
 
 
-def work_precision(batch=32):
+STEPS = (0.01, 0.005, 0.01 / 3, 0.0025)
+
+
+def work_precision(batch=64):
     import dataclasses
 
     _, scenario, spec = paper()
@@ -146,20 +176,61 @@ def work_precision(batch=32):
     )[1]
     rows = []
     for solver in ("heun", "bosh3", "rk4", "tsit5", "dopri5"):
-        for dt in (0.01, 0.005, 0.0025):
+        for dt in STEPS:
             run, x = final_positions(
                 scenario, dataclasses.replace(spec, solver=solver, dt=dt), keys
             )
             seconds = timed(run, keys)
             errors = np.asarray(jnp.linalg.norm(x - reference, axis=1))
-            rows.append({"solver": solver, "dt": dt, "max_final_position_error_m": float(errors.max()),
+            rows.append({"solver": solver, "dt": dt, "seeds": batch,
+                         "max_final_position_error_m": float(errors.max()),
                          "median_final_position_error_m": float(np.median(errors)),
                          "trajectories_per_s": batch / seconds})  # fmt: skip
             print(
-                f"  {solver:6} dt={dt:<7} error max {errors.max():.1e} m, median "
+                f"  {solver:6} dt={dt:<7.5f} error max {errors.max():.1e} m, median "
                 f"{np.median(errors):.1e} m  {batch / seconds:7.1f} traj/s"
             )
     return rows
+
+
+FLOAT32_SCRIPT = """
+import json, sys, time
+sys.path.insert(0, {here!r})
+import jax, numpy as np
+from benchmark import device_runner, paper, timed
+_, scenario, spec = paper()
+keys = jax.random.split(jax.random.key(1), {batch})
+run = device_runner(scenario, spec, len(keys), lambda result: result.final_state.X[:, :3])
+x = np.asarray(run(keys))
+big = jax.random.split(jax.random.key(0), 1024)
+run_big = device_runner(scenario, spec, 1024)
+print(json.dumps({{"final_positions": x.tolist(), "trajectories_per_s": 1024 / timed(run_big, big)}}))
+"""
+
+
+def float32_mode(batch=64):
+    """The default solver in 32-bit floats (QUADJAX_X64=0): speed, and error against 64 bits."""
+    import dataclasses
+
+    _, scenario, spec = paper()
+    keys = jax.random.split(jax.random.key(1), batch)
+    reference = final_positions(
+        scenario, dataclasses.replace(spec, solver="dopri8", dt=0.01 / 128), keys
+    )[1]
+    script = FLOAT32_SCRIPT.format(here=str(HERE), batch=batch)
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True,
+        env=dict(os.environ, QUADJAX_X64="0"),
+    )  # fmt: skip
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    errors = np.linalg.norm(np.asarray(result.pop("final_positions")) - reference, axis=1)
+    result.update(max_final_position_error_m=float(errors.max()),
+                  median_final_position_error_m=float(np.median(errors)))  # fmt: skip
+    print(
+        f"  float32: {result['trajectories_per_s']:.0f} trajectories/s, error max "
+        f"{errors.max():.1e} m, median {np.median(errors):.1e} m"
+    )
+    return result
 
 
 def gradient_time(batch=64):
@@ -171,8 +242,7 @@ def gradient_time(batch=64):
     def cost(gains):
         k_xi, theta = gains
         s = eqx.tree_at(lambda t: (t.controller.k_xi, t.observer.theta), scenario, (k_xi, theta))
-        per_trajectory = jax.vmap(lambda key: cl.simulate(s, key, spec).metrics["ise_position"])
-        return jnp.mean(per_trajectory(keys))
+        return jnp.mean(cl.simulate_batch(broadcast(s, batch), keys, spec).metrics["ise_position"])
 
     grad = jax.jit(jax.grad(cost))
     gains = (jnp.asarray(10.0), jnp.asarray(2.0))
@@ -221,10 +291,15 @@ def baselines(quick):
     _, _, spec = paper()
     out = {}
     batch = 64 if quick else 256
+    rows = []
+    for numpy_batch in (batch,) if quick else (256, 2048):  # its best batch is reported
+        noise = base.noise_samples(0, numpy_batch, spec.n_samples, params.noise_std)
+        start = time.perf_counter()
+        base.simulate_numpy_rk4(params, noise, spec.dt, spec.t_final, spec.rate_hz)
+        rows.append({"batch": numpy_batch,
+                     "trajectories_per_s": numpy_batch / (time.perf_counter() - start)})  # fmt: skip
+    out["numpy_rk4"] = max(rows, key=lambda row: row["trajectories_per_s"])
     noise = base.noise_samples(0, batch, spec.n_samples, params.noise_std)
-    start = time.perf_counter()
-    base.simulate_numpy_rk4(params, noise, spec.dt, spec.t_final, spec.rate_hz)
-    out["numpy_rk4"] = {"batch": batch, "trajectories_per_s": batch / (time.perf_counter() - start)}
     n_scipy = 1 if quick else 3  # a few trajectories, scaled: the loop's cost is linear
     start = time.perf_counter()
     for i in range(n_scipy):
@@ -242,36 +317,52 @@ def baselines(quick):
 
 
 def markdown(report) -> str:
+    settings = report["settings"]
     lines = [
         "# quadjax benchmark",
         "",
         f"Machine: {report['machine']}. Paper scenario, 10 s horizon, noise on, output feedback, "
-        f"RK4 with dt = 5 ms, 64-bit.",
+        f"{settings['solver']} with dt = {settings['dt'] * 1e3:.2f} ms (the default), 64-bit. "
+        f"Batches are split over {settings['devices']} CPU device(s), one per core.",
         "",
-        "| batch | trajectories/s |",
-        "|---|---|",
     ]
-    lines += [f"| {r['batch']} | {r['trajectories_per_s']:.1f} |" for r in report["throughput"]]
-    c = report["compile"]
-    lines += ["", f"Cold compile: {c['cold']['compile_s']:.1f} s. Warm start with the persistent "
-              f"cache (fresh process, import to first result): {c['warm']['first_result_s']:.1f} s.", ""]  # fmt: skip
+    if report.get("throughput"):
+        lines += ["| batch | trajectories/s |", "|---|---|"]
+        lines += [f"| {r['batch']} | {r['trajectories_per_s']:.1f} |" for r in report["throughput"]]
+    if report.get("compile"):
+        c = report["compile"]
+        lines += ["", f"Cold start (empty cache, fresh process): compile {c['cold']['compile_s']:.1f} s. "
+                  f"Warm start with the persistent cache (fresh process, import to first result): "
+                  f"{c['warm']['first_result_s']:.1f} s, of which import {c['warm']['import_s']:.1f} s "
+                  f"and trace, lower and cache load {c['warm']['compile_s']:.1f} s.", ""]  # fmt: skip
     if report.get("memory"):
-        lines += ["| sweep | horizon | peak memory | wall |", "|---|---|---|---|"]
-        lines += [f"| {m['n_trajectories']} | {m['horizon_s']} s | {m['peak_gb']:.2f} GB | {m['wall_s']:.0f} s |"
-                  for m in report["memory"]]  # fmt: skip
-    lines += ["", "Final-position error against Dopri8 at dt = 0.01/128 on the same noise:", "",
-              "| solver | dt | max error | median error | trajectories/s |", "|---|---|---|---|---|"]  # fmt: skip
-    lines += [f"| {r['solver']} | {r['dt']} | {r['max_final_position_error_m']:.1e} m | "
-              f"{r['median_final_position_error_m']:.1e} m | {r['trajectories_per_s']:.1f} |"
-              for r in report["work_precision"]]  # fmt: skip
-    g = report["gradient"]
-    lines += ["", f"Gradient of the mean tracking cost with respect to (kξ, Θ) through the solve, "
-              f"{g['batch']} trajectories: {g['seconds']:.2f} s.", ""]  # fmt: skip
-    if report.get("baselines"):
+        lines += ["| `quadjax sweep` | horizon | peak memory | wall (incl. compile) | trajectories/s |",
+                  "|---|---|---|---|---|"]  # fmt: skip
+        lines += [f"| {m['n_trajectories']} | {m['horizon_s']} s | {m['peak_gb']:.2f} GB | "
+                  f"{m['wall_s']:.0f} s | {m['trajectories_per_s']:.0f} |" for m in report["memory"]]  # fmt: skip
+    if report.get("work_precision"):
+        n = report["work_precision"][0].get("seeds", "")
+        lines += ["", f"Final-position error over {n} seeds against Dopri8 at dt = 0.01/128 on the same noise:", "",
+                  "| solver | dt | max error | median error | trajectories/s |", "|---|---|---|---|---|"]  # fmt: skip
+        lines += [f"| {r['solver']} | {r['dt'] * 1e3:.2f} ms | {r['max_final_position_error_m']:.1e} m | "
+                  f"{r['median_final_position_error_m']:.1e} m | {r['trajectories_per_s']:.1f} |"
+                  for r in report["work_precision"]]  # fmt: skip
+    if report.get("float32"):
+        f = report["float32"]
+        lines += ["", f"32-bit floats (`QUADJAX_X64=0`), same solver and step: {f['trajectories_per_s']:.0f} "
+                  f"trajectories/s at batch 1024; final-position error against the 64-bit reference: "
+                  f"max {f['max_final_position_error_m']:.1e} m, median {f['median_final_position_error_m']:.1e} m."]  # fmt: skip
+    if report.get("gradient"):
+        g = report["gradient"]
+        lines += ["", f"Gradient of the mean tracking cost with respect to (kξ, Θ) through the solve, "
+                  f"{g['batch']} trajectories: {g['seconds']:.2f} s (first call, with compilation, "
+                  f"{g['first_call_s']:.1f} s).", ""]  # fmt: skip
+    if report.get("baselines") and report.get("throughput"):
         best = max(r["trajectories_per_s"] for r in report["throughput"])
-        lines += ["| program | trajectories/s | quadjax is faster by |", "|---|---|---|"]
+        lines += ["| program | trajectories/s | quadjax (best batch) is faster by |", "|---|---|---|"]
         lines += [f"| quadjax (best batch) | {best:.1f} | 1 |"]
-        lines += [f"| {name} | {row['trajectories_per_s']:.2f} | {best / row['trajectories_per_s']:.1f}× |"
+        lines += [f"| {name} (batch {row.get('batch', row.get('trajectories'))}) | "
+                  f"{row['trajectories_per_s']:.2f} | {best / row['trajectories_per_s']:.1f}× |"
                   for name, row in report["baselines"].items()]  # fmt: skip
     return "\n".join(lines) + "\n"
 
@@ -284,9 +375,11 @@ def main(argv=None):
     parser.add_argument("--batches", nargs="*", type=int, help="batch sizes for throughput")
     args = parser.parse_args(argv)
     batches = args.batches or ([1, 16, 64] if args.quick else [1, 16, 64, 256, 1024, 4096, 16384])
+    _, _, spec = paper()
     report = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, "
         f"jax {jax.__version__} on {jax.default_backend()}",
+        "settings": {"solver": spec.solver, "dt": spec.dt, "devices": jax.local_device_count()},
     }
     sections = {
         "throughput": lambda: throughput(batches),
@@ -296,7 +389,8 @@ def main(argv=None):
             if args.quick
             else [sweep_memory(10_000, 10.0), sweep_memory(100_000, 1.0)]
         ),
-        "work_precision": lambda: work_precision(8 if args.quick else 32),
+        "work_precision": lambda: work_precision(8 if args.quick else 64),
+        "float32": lambda: float32_mode(8 if args.quick else 64),
         "gradient": lambda: gradient_time(8 if args.quick else 64),
         "baselines": lambda: baselines(args.quick),
     }

@@ -1,7 +1,13 @@
-import jax
-import pytest
+import os
 
-import quadjax  # noqa: F401  (enables 64-bit floats)
+# One CPU device unless a test asks for more: chunk layouts then do not depend on the machine's
+# core count (tests of several devices set QUADJAX_CPU_DEVICES in their subprocesses).
+os.environ.setdefault("QUADJAX_CPU_DEVICES", "1")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+import quadjax  # noqa: E402, F401  (enables 64-bit floats)
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 

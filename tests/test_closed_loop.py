@@ -36,13 +36,15 @@ def test_results_do_not_depend_on_the_step_beyond_solver_error():
     assert np.linalg.norm(a - b) < 1e-3
 
 
-def test_vmap_over_seeds_equals_loop():
+def broadcast(scenario, n):
+    return jax.tree.map(lambda leaf: jnp.broadcast_to(leaf, (n, *leaf.shape)), scenario)
+
+
+def test_batch_over_seeds_equals_loop():
     cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
     scenario, spec = cfg.to_scenario(), cfg.to_spec()
     keys = jax.random.split(jax.random.key(7), 5)
-    batched = jax.jit(jax.vmap(cl.simulate, in_axes=(None, 0, None)), static_argnums=2)(
-        scenario, keys, spec
-    )
+    batched = cl.simulate_batch_jit(broadcast(scenario, 5), keys, spec)
     for i, key in enumerate(keys):
         single = quadjax.simulate_jit(scenario, key, spec)
         row = jax.tree.map(lambda leaf: leaf[i], batched)
@@ -52,7 +54,7 @@ def test_vmap_over_seeds_equals_loop():
     assert len(set(np.asarray(batched.metrics["estimation_rms_position"]).round(12))) == 5
 
 
-def test_vmap_over_gains_equals_loop():
+def test_vmap_of_simulate_over_gains_equals_loop():
     cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
     spec = cfg.to_spec()
     thetas = [1.5, 2.0, 4.0]
@@ -115,9 +117,8 @@ def test_diverging_run_is_flagged_never_nan_and_spares_its_batch():
     bad = config(*base, "observer.theta=0.05", "initial.X_hat0=[0,0,0,0,0,0,0.6,-0.6,0,3,3,0]")
     stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), good, bad.to_scenario(), good)
     spec = config(*base).to_spec()
-    batched = jax.jit(jax.vmap(cl.simulate, in_axes=(0, None, None)), static_argnums=2)(
-        stacked, jax.random.key(0), spec
-    )
+    keys = jnp.stack([jax.random.key(0)] * 3)
+    batched = cl.simulate_batch_jit(stacked, keys, spec)
     diverged = np.asarray(batched.metrics["diverged"])
     assert diverged.tolist() == [False, True, False]
     assert DIVERGENCE_REASONS[int(batched.metrics["divergence_reason"][1])] != "none"

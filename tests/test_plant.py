@@ -14,7 +14,7 @@ PLANT = config().to_scenario().plant
 def test_thrust_direction_is_third_column_of_rotation():
     X = random_states(0, 100)
     R = jax.vmap(pl.rotation_matrix)(X[:, 6:9])
-    w = jax.vmap(pl.thrust_direction)(X[:, 6], X[:, 7])
+    w = jax.vmap(lambda x: pl.thrust_direction(pl.attitude_of(x)))(X)
     np.testing.assert_allclose(R[:, :, 2], w, atol=1e-14)
     np.testing.assert_allclose(
         jnp.einsum("nij,nkj->nik", R, R), jnp.broadcast_to(jnp.eye(3), R.shape), atol=1e-13

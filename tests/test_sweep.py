@@ -8,11 +8,12 @@ import sys
 import textwrap
 import time
 
+import jax
 import numpy as np
 import pytest
 import xarray as xr
 
-from quadjax import store
+from quadjax import store, sweep
 from quadjax.metrics import DIVERGENCE_REASONS, METRIC_UNITS
 from quadjax.study import load_study
 from quadjax.sweep import run_sweep
@@ -111,9 +112,18 @@ def test_chunk_size_does_not_change_results(reference, study_file, tmp_path, chu
     assert_same_dataset(xr.open_zarr(tmp_path / "results.zarr").load(), reference)
 
 
+def test_sub_batches_do_not_change_results(study_file):
+    study = load_study(study_file)
+    inputs = sweep._ChunkRunner(study, jax.local_devices()[:1], 8, spmd=False).inputs(0, 8)
+    whole = jax.device_get(sweep.make_kernel(study)(*inputs))
+    in_threes = jax.device_get(sweep.make_kernel(study, sub_batch=3)(*inputs))  # 3 + 3 + 2 (+1 pad)
+    for name in whole:
+        np.testing.assert_array_equal(in_threes[name], whole[name], err_msg=name)
+
+
 @pytest.mark.slow
 def test_device_count_does_not_change_results(reference, study_file, tmp_path, cli_env):
-    env = dict(cli_env, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    env = dict(cli_env, QUADJAX_CPU_DEVICES="4")
     cli("sweep", study_file, "--out", tmp_path / "four", "--chunk-size", 8, env=env)
     four = xr.open_zarr(tmp_path / "four" / "results.zarr").load()
     assert "cpu:3" in four.attrs["devices"]
