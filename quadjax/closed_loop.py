@@ -295,6 +295,15 @@ def _sample_step(carry, t, noise_k, scenario: Scenario, state0, spec: SimSpec):
     return (state, alive, reason, t_div, solver_ok, acc), safe_state, held_output, record
 
 
+def sensor_noise(key: PRNGKeyArray, std, n_samples: int, dtype) -> Float[Array, "n 4"]:
+    """Measurement noise $n_k$ on (x, y, z, psi) at every sample: ``std`` times standard normals.
+
+    The normals are drawn in 32 bits and then converted, so that 32- and 64-bit runs see the
+    same noise samples.
+    """
+    return std * jax.random.normal(key, (n_samples, 4), jnp.float32).astype(dtype)
+
+
 def simulate_batch(scenarios: Scenario, keys: PRNGKeyArray, spec: SimSpec) -> SimulationResult:
     """Run a batch of closed-loop trajectories: the leading axis of every leaf and of ``keys``.
 
@@ -304,7 +313,7 @@ def simulate_batch(scenarios: Scenario, keys: PRNGKeyArray, spec: SimSpec) -> Si
     batch = keys.shape[0]
     dtype = scenarios.X0.dtype
     period = spec.period
-    noise = jax.vmap(lambda key, std: std * jax.random.normal(key, (spec.n_samples, 4), dtype))(
+    noise = jax.vmap(lambda key, std: sensor_noise(key, std, spec.n_samples, dtype))(
         keys, scenarios.noise_std
     )
     scenarios = jax.tree.map(lambda leaf: jnp.moveaxis(leaf, 0, -1), scenarios)

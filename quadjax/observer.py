@@ -68,9 +68,7 @@ def riccati_rhs(P: Float[Array, "n n"], a: Float[Array, " n1"], theta) -> Float[
         return value
 
     upper = {(i, j): entry(i, j) for i in range(n) for j in range(i, n)}
-    return jnp.stack(
-        [jnp.stack([upper[min(i, j), max(i, j)] for j in range(n)]) for i in range(n)]
-    )
+    return jnp.stack([jnp.stack([upper[min(i, j), max(i, j)] for j in range(n)]) for i in range(n)])
 
 
 def observer_gain(P: Float[Array, "n n"]) -> Float[Array, " n"]:

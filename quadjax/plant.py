@@ -124,7 +124,9 @@ def plant_vector_field(
     phi_dot, theta_dot, psi_dot = X[9], X[10], X[11]
     a1, a2, a3 = params.a_coeffs
     b1, b2, b3 = params.b_coeffs
-    accel = thrust_direction(attitude_of(X)) * u[0] / params.m - jnp.array([0.0, 0.0, 1.0]) * params.g
+    accel = (
+        thrust_direction(attitude_of(X)) * u[0] / params.m - jnp.array([0.0, 0.0, 1.0]) * params.g
+    )
     angular_accel = jnp.stack(
         [
             a1 * theta_dot * psi_dot + b1 * u[1],

@@ -6,8 +6,6 @@ elementwise arithmetic gives bit-identical results for any batch or device layou
 slower at these sizes.
 """
 
-import jax.numpy as jnp
-
 
 def dot(a, b):
     """$\\sum_i a_i b_i$ over the last axis, in a fixed order."""

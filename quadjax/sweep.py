@@ -10,6 +10,7 @@ done, process 0 assembles ``OUT/results.zarr`` and ``OUT/summary.csv``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -69,18 +70,27 @@ def trajectory_setup(study: Study) -> Callable:
     return setup
 
 
-# Trajectories integrated side by side on one device. The loop's working set grows with it;
-# at a few hundred it still fits in a CPU core's cache (on 2 cores: 256 per device ran 1.5x
-# faster than 2048). Larger batches are run as a sequence of such sub-batches.
-SUB_BATCH = 256
+# Trajectories integrated side by side on one device; larger batches run as a sequence of such
+# sub-batches. On a CPU the loop's working set must stay in a core's cache (256 per device ran
+# 1.5x faster than 2048); a GPU wants many, but its memory bounds them (the noise of one 10 s
+# trajectory alone is 32 kB).
+SUB_BATCH = {"cpu": 256}
+SUB_BATCH_OTHER = 131_072
 
 
-def in_sub_batches(fn: Callable, max_batch: int = SUB_BATCH) -> Callable:
+def sub_batch_size(platform: str | None = None) -> int:
+    """Trajectories per sub-batch on ``platform`` (default: that of the local devices)."""
+    return SUB_BATCH.get(platform or jax.local_devices()[0].platform, SUB_BATCH_OTHER)
+
+
+def in_sub_batches(fn: Callable, max_batch: int | None = None) -> Callable:
     """``fn`` over a batch (leading axis of every argument), run ``max_batch`` at most at a time.
 
     The batch is cut into equal sub-batches (padded by repeating its last entry), evaluated one
     after the other by ``lax.map``. Trajectories are independent, so results do not change.
     """
+
+    max_batch = max_batch or sub_batch_size()
 
     def batched(*args):
         n = jax.tree.leaves(args)[0].shape[0]
@@ -99,14 +109,16 @@ def in_sub_batches(fn: Callable, max_batch: int = SUB_BATCH) -> Callable:
     return batched
 
 
-def make_kernel(study: Study, sub_batch: int = SUB_BATCH) -> Callable:
+def make_kernel(study: Study, sub_batch: int | None = None) -> Callable:
     """``kernel(scenarios, error_bounds, seed_index) -> {name: (batch,) array}``, jit-compiled."""
     spec = study.scenarios[0].to_spec()
     names = outcome_names(study)
     setup = trajectory_setup(study)
 
     def kernel(scenarios: Scenario, error_bounds, seed_index):
-        metrics = simulate_batch(*jax.vmap(setup)(scenarios, error_bounds, seed_index), spec).metrics
+        metrics = simulate_batch(
+            *jax.vmap(setup)(scenarios, error_bounds, seed_index), spec
+        ).metrics
         return {name: metrics[name] for name in names}
 
     return jax.jit(in_sub_batches(kernel, sub_batch))
@@ -225,6 +237,54 @@ def run_sweep(
     return SweepReport(out, n_total, computed, wall, dataset_path)
 
 
+def _source_digest() -> str:
+    """Hash of quadjax's own source files: a kept kernel is valid only for the code that made it."""
+    digest = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        digest.update(path.name.encode() + path.read_bytes())
+    return digest.hexdigest()
+
+
+def exported_kernel(study: Study, example_args: tuple) -> tuple[Callable, Callable]:
+    """The study's kernel as a ``jax.export`` module over the flat list of input arrays.
+
+    Returns ``(program, flatten)``: ``program(*flatten(args))`` computes ``kernel(*args)``. When
+    JAX's persistent compilation cache is on (the CLI turns it on), the serialized module is
+    kept beside it, keyed by everything the kernel depends on, so that a warm start skips
+    tracing and lowering as well as compiling. Cold or warm, the same module runs.
+    """
+    leaves, treedef = jax.tree.flatten(example_args)
+    avals = [jax.ShapeDtypeStruct(np.shape(leaf), leaf.dtype) for leaf in leaves]
+    cache_dir = jax.config.jax_compilation_cache_dir
+    path = None
+    if cache_dir:
+        config = study.config
+        weights = config.initial_error.weights if config.initial_error is not None else None
+        identity = repr((
+            study.scenarios[0].to_spec(), outcome_names(study), weights, config.seed,
+            sub_batch_size(), jax.local_devices()[0].platform, jax.config.jax_enable_x64,
+            store.package_versions(), _source_digest(), str(treedef), [str(a) for a in avals],
+        ))  # fmt: skip
+        path = Path(cache_dir) / "quadjax-kernels" / hashlib.sha256(identity.encode()).hexdigest()
+    exported = None
+    if path is not None and path.exists():
+        try:
+            exported = jax.export.deserialize(bytearray(path.read_bytes()))
+        except Exception:  # noqa: BLE001 (a damaged or foreign file is rebuilt)
+            exported = None
+    if exported is None:
+        kernel = make_kernel(study)
+        flat = jax.jit(lambda *flat_args: kernel(*jax.tree.unflatten(treedef, flat_args)))
+        exported = jax.export.export(flat)(*avals)
+        if path is not None:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                store.atomic_write_bytes(path, bytes(exported.serialize()))
+            except (OSError, ImportError):
+                pass  # an unwritable cache only costs time
+    return jax.jit(exported.call), jax.tree.leaves
+
+
 def compile_per_device(jitted: Callable, example_args: tuple, devices) -> list:
     """``jitted`` compiled for each device, for arguments shaped like ``example_args``.
 
@@ -256,9 +316,9 @@ class _ChunkRunner:
         # Every device gets the same number (at least 2) of trajectories; chunks are padded.
         self.per_device = max(2, math.ceil(chunk_size / len(devices)))
         self.scenarios = stacked_scenarios(study)
-        self.kernel = make_kernel(study)
         self.executables = None
         if spmd:
+            self.kernel = make_kernel(study)
             from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
             mesh = Mesh(np.asarray(devices), ("batch",))
@@ -285,9 +345,12 @@ class _ChunkRunner:
                 for i in range(len(self.devices))
             ]
             if self.executables is None:
-                self.executables = compile_per_device(self.kernel, slices[0], self.devices)
+                program, self.flatten = exported_kernel(self.study, slices[0])
+                self.executables = compile_per_device(
+                    program, self.flatten(slices[0]), self.devices
+                )
             pending = [
-                executable(*jax.device_put(part, device))
+                executable(*jax.device_put(self.flatten(part), device))
                 for executable, part, device in zip(self.executables, slices, self.devices)
             ]
             parts = jax.device_get(pending)

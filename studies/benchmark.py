@@ -48,13 +48,15 @@ def broadcast(scenario, n):
 def device_runner(scenario, spec, batch, output=lambda result: result.metrics["iae_position"]):
     """``run(keys)`` over ``batch`` noise keys the way sweeps run: split over the local devices
     (at least 2 trajectories each), one compiled single-device program per device, in
-    sub-batches of at most ``quadjax.sweep.SUB_BATCH``."""
+    sub-batches of at most ``quadjax.sweep.sub_batch_size()``."""
     from quadjax.sweep import compile_per_device, in_sub_batches
 
     devices = jax.local_devices()[: max(1, min(jax.local_device_count(), batch // 2))]
     size = -(-batch // len(devices))
     program = jax.jit(
-        in_sub_batches(lambda keys: output(cl.simulate_batch(broadcast(scenario, len(keys)), keys, spec)))
+        in_sub_batches(
+            lambda keys: output(cl.simulate_batch(broadcast(scenario, len(keys)), keys, spec))
+        )
     )
     example = jax.random.split(jax.random.key(0), size)
     executables = compile_per_device(program, (example,), devices)
@@ -91,36 +93,49 @@ def throughput(batches):
     return rows
 
 
-COMPILE_SCRIPT = """
-import sys, time
+START_SCRIPT = """
+import time
 start = time.perf_counter()
-import jax, quadjax
-from quadjax import closed_loop as cl
-jax.config.update("jax_compilation_cache_dir", {cache!r})
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-sys.path.insert(0, {here!r})
-from benchmark import device_runner
-cfg = quadjax.load_scenario(None, {horizon!r})
-scenario, spec = cfg.to_scenario(), cfg.to_spec()
-t0 = time.perf_counter()
-run = device_runner(scenario, spec, 64)
-t1 = time.perf_counter()
-jax.block_until_ready(run(jax.random.split(jax.random.key(0), 64)))
-print({{"import_s": t0 - start, "compile_s": t1 - t0, "first_result_s": time.perf_counter() - start}})
+import sys
+from pathlib import Path
+from quadjax import cli
+from quadjax.study import load_study
+from quadjax.sweep import run_sweep
+cli._enable_compilation_cache()  # what every quadjax command does first
+first = []
+run_sweep(load_study(sys.argv[1]), Path(sys.argv[2]), progress=False,
+          on_chunk=lambda chunk: first.append(time.perf_counter() - start))
+print({"first_result_s": first[0], "total_s": time.perf_counter() - start})
 """
 
 
-def compile_times():
-    """Cold compile (empty cache) and warm start (cache filled), each in a fresh process."""
-    with tempfile.TemporaryDirectory() as cache:
-        script = COMPILE_SCRIPT.format(cache=cache, horizon=HORIZON, here=str(HERE))
-        results = []
-        for _ in range(2):
-            proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
-            results.append(eval(proc.stdout.strip().splitlines()[-1]))  # noqa: S307 (our own dict)
-    cold, warm = results
-    print(f"  cold compile {cold['compile_s']:.1f} s; warm start {warm['first_result_s']:.1f} s")
-    return {"cold": cold, "warm": warm}
+def compile_times(n_trajectories=64):
+    """Cold start (empty cache) and warm start (cache filled) of a sweep in fresh processes:
+    seconds from process start to the first computed chunk of 64 trajectories, and to the
+    written dataset (what ``quadjax sweep`` runs)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        study = tmp / "start.yaml"
+        study.write_text(
+            f"name: start\nscenario: {{sim.t_final: 10, metrics.transient: 5}}\n"
+            f"n_seeds: {n_trajectories}\n"
+        )
+        env = dict(os.environ, QUADJAX_CACHE_DIR=str(tmp / "cache"))
+        results = {}
+        for name in ("cold", "warm"):
+            proc = subprocess.run(
+                [sys.executable, "-c", START_SCRIPT, str(study), str(tmp / name)],
+                env=env, check=True, capture_output=True, text=True,
+            )  # fmt: skip
+            results[name] = eval(proc.stdout.strip().splitlines()[-1])  # noqa: S307 (our own dict)
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import quadjax.cli"], env=env, check=True)
+        results["import_s"] = time.perf_counter() - start
+    print(
+        f"  cold start {results['cold']['first_result_s']:.1f} s; warm start "
+        f"{results['warm']['first_result_s']:.1f} s (import alone {results['import_s']:.1f} s)"
+    )
+    return results
 
 
 def sweep_memory(n_trajectories, horizon_s, chunk_size=1024):
@@ -264,7 +279,7 @@ def straightforward_diffrax(batch):
     times = jnp.arange(spec.n_samples) * spec.period
 
     def one(key):
-        noise = scenario.noise_std * jax.random.normal(key, (spec.n_samples, 4))
+        noise = cl.sensor_noise(key, scenario.noise_std, spec.n_samples, jnp.float64)
 
         def field(t, state, args):
             k = jnp.clip(jnp.floor(t * spec.rate_hz).astype(int), 0, spec.n_samples - 1)
@@ -331,10 +346,11 @@ def markdown(report) -> str:
         lines += [f"| {r['batch']} | {r['trajectories_per_s']:.1f} |" for r in report["throughput"]]
     if report.get("compile"):
         c = report["compile"]
-        lines += ["", f"Cold start (empty cache, fresh process): compile {c['cold']['compile_s']:.1f} s. "
-                  f"Warm start with the persistent cache (fresh process, import to first result): "
-                  f"{c['warm']['first_result_s']:.1f} s, of which import {c['warm']['import_s']:.1f} s "
-                  f"and trace, lower and cache load {c['warm']['compile_s']:.1f} s.", ""]  # fmt: skip
+        lines += ["", f"A sweep of 64 trajectories in a fresh process, from process start to the first "
+                  f"computed results (to the written dataset): cold, empty cache "
+                  f"{c['cold']['first_result_s']:.1f} s ({c['cold']['total_s']:.1f} s); warm, persistent "
+                  f"cache filled {c['warm']['first_result_s']:.1f} s ({c['warm']['total_s']:.1f} s). "
+                  f"Importing quadjax alone takes {c['import_s']:.1f} s.", ""]  # fmt: skip
     if report.get("memory"):
         lines += ["| `quadjax sweep` | horizon | peak memory | wall (incl. compile) | trajectories/s |",
                   "|---|---|---|---|---|"]  # fmt: skip
@@ -359,7 +375,10 @@ def markdown(report) -> str:
                   f"{g['first_call_s']:.1f} s).", ""]  # fmt: skip
     if report.get("baselines") and report.get("throughput"):
         best = max(r["trajectories_per_s"] for r in report["throughput"])
-        lines += ["| program | trajectories/s | quadjax (best batch) is faster by |", "|---|---|---|"]
+        lines += [
+            "| program | trajectories/s | quadjax (best batch) is faster by |",
+            "|---|---|---|",
+        ]
         lines += [f"| quadjax (best batch) | {best:.1f} | 1 |"]
         lines += [f"| {name} (batch {row.get('batch', row.get('trajectories'))}) | "
                   f"{row['trajectories_per_s']:.2f} | {best / row['trajectories_per_s']:.1f}× |"

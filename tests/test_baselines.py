@@ -1,7 +1,7 @@
 """The plain NumPy / SciPy re-implementation (studies/baselines.py) as an oracle for quadjax.
 
 Both run the paper scenario with noise on, on the same noise samples: quadjax draws them from a
-key as ``noise_std * jax.random.normal(key, (n_samples, 4))``, and the baselines get that array.
+key as ``noise_std`` times 32-bit standard normals, and the baselines get that array.
 """
 
 import dataclasses
@@ -20,9 +20,8 @@ KEYS = (0, 1, 2)
 
 def jax_noise(scenario, spec, seed):
     shape = (spec.n_samples, 4)
-    return np.asarray(
-        scenario.noise_std * jax.random.normal(jax.random.key(seed), shape, scenario.X0.dtype)
-    )
+    normals = jax.random.normal(jax.random.key(seed), shape, np.float32)
+    return float(scenario.noise_std) * np.asarray(normals, np.float64)
 
 
 def quadjax_final_X(scenario, spec, seed):

@@ -1,5 +1,9 @@
 """The compiled closed loop: convergence order, batching, recompilation, faults, gradients."""
 
+import os
+import subprocess
+import sys
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -29,11 +33,11 @@ def test_observed_convergence_order(solver, order):
 
 
 def test_results_do_not_depend_on_the_step_beyond_solver_error():
-    """Noise is held per sensor period: halving dt changes the result only at solver accuracy."""
+    """Noise is held per sensor period: halving the default dt changes the result by < 1e-3 m."""
     cfg = config()
-    a = final_position(cfg, "rk4", 0.005)
-    b = final_position(cfg, "rk4", 0.0025)
-    assert np.linalg.norm(a - b) < 1e-3
+    a = final_position(cfg, "rk4", cfg.sim.dt)
+    b = final_position(cfg, "rk4", cfg.sim.dt / 2)
+    assert 0 < np.linalg.norm(a - b) < 1e-3
 
 
 def broadcast(scenario, n):
@@ -189,3 +193,18 @@ def test_adaptive_steps_reach_the_reference():
     reference = final_position(cfg, "dopri8", 0.01 / 128)
     adaptive = run(cfg, solver="tsit5", rtol=1e-8, atol=1e-10).final_state.X[:3]
     np.testing.assert_allclose(adaptive, reference, atol=1e-7)
+
+
+def test_32_and_64_bit_runs_see_the_same_noise():
+    code = (
+        "import jax, numpy as np, quadjax; from quadjax import closed_loop as cl; "
+        "print(repr(np.asarray(cl.sensor_noise(jax.random.key(3), 0.2, 5, jax.numpy.float32)"
+        ".astype(np.float64)).tolist()))"
+    )
+    env = dict(os.environ, QUADJAX_X64="0")
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    noise32 = np.array(eval(proc.stdout))  # noqa: S307 (a list literal we printed)
+    noise64 = np.asarray(cl.sensor_noise(jax.random.key(3), 0.2, 5, jnp.float64))
+    np.testing.assert_allclose(noise64, noise32, rtol=1e-7)  # 0.2 rounds differently in 32 bits
+    assert noise64.std() > 0.05

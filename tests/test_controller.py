@@ -20,7 +20,9 @@ E3 = jnp.array([0.0, 0.0, 1.0])
 
 def thrust_direction(phi, theta):
     """Third column of R(eta), written out independently of the code."""
-    return jnp.stack([jnp.sin(theta), -jnp.cos(theta) * jnp.sin(phi), jnp.cos(theta) * jnp.cos(phi)])
+    return jnp.stack(
+        [jnp.sin(theta), -jnp.cos(theta) * jnp.sin(phi), jnp.cos(theta) * jnp.cos(phi)]
+    )
 
 
 def augmented_rhs(s, v):
@@ -53,14 +55,18 @@ def random_augmented(seed, n):
 def test_jerk_matches_autodiff():
     """eq. (11) equals d/dt of xi'' along the dynamics."""
     X, thrust, s = random_augmented(0, 200)
-    got = jax.vmap(lambda x, th: ct.position_jerk(x, attitude_of(x), th[0], th[1], MODEL))(X, thrust)
+    got = jax.vmap(lambda x, th: ct.position_jerk(x, attitude_of(x), th[0], th[1], MODEL))(
+        X, thrust
+    )
     np.testing.assert_allclose(got, jax.vmap(jerk)(s), rtol=1e-12, atol=1e-12)
 
 
 def test_beta_alpha_match_autodiff():
     """xi'''' = beta [u1'', theta'', phi''] + alpha1 u1 + alpha2 u1' (eq. 12; errata b, c)."""
     X, thrust, s = random_augmented(1, 200)
-    beta, alpha1, alpha2 = jax.vmap(lambda x, th: ct.snap_coefficients(x, attitude_of(x), th[0], MODEL))(X, thrust)
+    beta, alpha1, alpha2 = jax.vmap(
+        lambda x, th: ct.snap_coefficients(x, attitude_of(x), th[0], MODEL)
+    )(X, thrust)
     beta_ad = jax.vmap(lambda si: jax.jacfwd(snap, argnums=1)(si, jnp.zeros(4))[:, :3])(s)
     np.testing.assert_allclose(beta, beta_ad, rtol=1e-12, atol=1e-12)
     only_u1 = s.at[:, 13].set(0.0)
@@ -80,8 +86,12 @@ def test_beta_alpha_match_autodiff():
 def test_beta_inverse_closed_form():
     X, thrust, _ = random_augmented(2, 200)
     rhs = jnp.asarray(np.random.default_rng(3).normal(size=(200, 3)))
-    beta = jax.vmap(lambda x, th: ct.snap_coefficients(x, attitude_of(x), th[0], MODEL)[0])(X, thrust)
-    got = jax.vmap(lambda x, th, r: ct.solve_snap_equation(attitude_of(x), th[0], r, MODEL))(X, thrust, rhs)
+    beta = jax.vmap(lambda x, th: ct.snap_coefficients(x, attitude_of(x), th[0], MODEL)[0])(
+        X, thrust
+    )
+    got = jax.vmap(lambda x, th, r: ct.solve_snap_equation(attitude_of(x), th[0], r, MODEL))(
+        X, thrust, rhs
+    )
     np.testing.assert_allclose(got, jnp.linalg.solve(beta, rhs[..., None])[..., 0], rtol=1e-9)
     det = jnp.linalg.det(beta)
     np.testing.assert_allclose(

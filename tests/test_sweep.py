@@ -229,3 +229,17 @@ def test_two_processes_split_the_work(reference, study_file, tmp_path, cli_env):
     assert '"process_count": 2' in ds.attrs["devices"]
     assert sorted(p.name for p in out.glob("timing-*.json")) == ["timing-0.json", "timing-1.json"]
     assert_same_dataset(ds, reference)
+
+
+@pytest.mark.slow
+def test_kept_kernel_is_reused_and_a_damaged_one_rebuilt(reference, study_file, tmp_path, cli_env):
+    env = dict(cli_env, QUADJAX_CACHE_DIR=str(tmp_path / "cache"))
+    cli("sweep", study_file, "--out", tmp_path / "first", env=env)
+    kernels = list((tmp_path / "cache" / "quadjax-kernels").iterdir())
+    assert len(kernels) == 1 and kernels[0].stat().st_size > 1000
+    kernels[0].write_bytes(b"not a serialized module")
+    cli("sweep", study_file, "--out", tmp_path / "second", env=env)
+    assert kernels[0].stat().st_size > 1000  # rebuilt
+    cli("sweep", study_file, "--out", tmp_path / "third", env=env)  # from the kept kernel
+    for name in ("first", "second", "third"):
+        assert_same_dataset(xr.open_zarr(tmp_path / name / "results.zarr").load(), reference)
