@@ -139,7 +139,9 @@ def compile_times(n_trajectories=64):
 
 
 def sweep_memory(n_trajectories, horizon_s, chunk_size=1024):
-    """Peak resident memory (GB) of ``quadjax sweep`` over n noise seeds, in a fresh process."""
+    """``quadjax sweep`` over n noise seeds in fresh processes: peak resident memory (GB) and
+    wall time with an empty compilation cache, then the wall time again with the cache filled
+    (the sustained rate: compilation is paid once per study)."""
     with tempfile.TemporaryDirectory() as tmp:
         study = Path(tmp) / "memory.yaml"
         study.write_text(
@@ -159,16 +161,28 @@ def sweep_memory(n_trajectories, horizon_s, chunk_size=1024):
             "print({'peak_gb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, "
             "'wall_s': time.perf_counter() - t})"
         )
-        proc = subprocess.run(
-            [sys.executable, "-c", code, str(study), str(Path(tmp) / "out")],
-            capture_output=True, text=True,
-        )  # fmt: skip
-        result = eval(proc.stdout.strip().splitlines()[-1])  # noqa: S307 (our own dict)
-    result.update(n_trajectories=n_trajectories, horizon_s=horizon_s,
-                  trajectories_per_s=n_trajectories / result["wall_s"])  # fmt: skip
+        env = dict(os.environ, QUADJAX_CACHE_DIR=str(Path(tmp) / "cache"))
+        runs = []
+        for out in ("cold", "warm"):
+            proc = subprocess.run(
+                [sys.executable, "-c", code, str(study), str(Path(tmp) / out)],
+                capture_output=True, text=True, env=env,
+            )  # fmt: skip
+            runs.append(eval(proc.stdout.strip().splitlines()[-1]))  # noqa: S307 (our own dict)
+    cold, warm = runs
+    result = {
+        "n_trajectories": n_trajectories,
+        "horizon_s": horizon_s,
+        "peak_gb": max(cold["peak_gb"], warm["peak_gb"]),
+        "wall_s": cold["wall_s"],
+        "trajectories_per_s": n_trajectories / cold["wall_s"],
+        "warm_wall_s": warm["wall_s"],
+        "warm_trajectories_per_s": n_trajectories / warm["wall_s"],
+    }
     print(
-        f"  {n_trajectories} trajectories ({horizon_s} s): peak {result['peak_gb']:.2f} GB, "
-        f"{result['wall_s']:.0f} s ({result['trajectories_per_s']:.0f} trajectories/s)"
+        f"  {n_trajectories} trajectories ({horizon_s} s): peak {result['peak_gb']:.2f} GB; "
+        f"{cold['wall_s']:.0f} s cold ({result['trajectories_per_s']:.0f} trajectories/s), "
+        f"{warm['wall_s']:.0f} s warm ({result['warm_trajectories_per_s']:.0f} trajectories/s)"
     )
     return result
 
@@ -195,7 +209,7 @@ def work_precision(batch=64):
             run, x = final_positions(
                 scenario, dataclasses.replace(spec, solver=solver, dt=dt), keys
             )
-            seconds = timed(run, keys)
+            seconds = timed(run, keys, repeats=3)
             errors = np.asarray(jnp.linalg.norm(x - reference, axis=1))
             rows.append({"solver": solver, "dt": dt, "seeds": batch,
                          "max_final_position_error_m": float(errors.max()),
@@ -342,7 +356,8 @@ def markdown(report) -> str:
         "",
     ]
     if report.get("throughput"):
-        lines += ["| batch | trajectories/s |", "|---|---|"]
+        lines += ["Throughput of the solve (one metric kept, as the baselines keep only the final "
+                  "state):", "", "| batch | trajectories/s |", "|---|---|"]  # fmt: skip
         lines += [f"| {r['batch']} | {r['trajectories_per_s']:.1f} |" for r in report["throughput"]]
     if report.get("compile"):
         c = report["compile"]
@@ -352,10 +367,12 @@ def markdown(report) -> str:
                   f"cache filled {c['warm']['first_result_s']:.1f} s ({c['warm']['total_s']:.1f} s). "
                   f"Importing quadjax alone takes {c['import_s']:.1f} s.", ""]  # fmt: skip
     if report.get("memory"):
-        lines += ["| `quadjax sweep` | horizon | peak memory | wall (incl. compile) | trajectories/s |",
-                  "|---|---|---|---|---|"]  # fmt: skip
+        lines += ["| `quadjax sweep`, all metrics | horizon | peak memory | wall, empty cache | "
+                  "wall, cache filled (sustained) |", "|---|---|---|---|---|"]  # fmt: skip
         lines += [f"| {m['n_trajectories']} | {m['horizon_s']} s | {m['peak_gb']:.2f} GB | "
-                  f"{m['wall_s']:.0f} s | {m['trajectories_per_s']:.0f} |" for m in report["memory"]]  # fmt: skip
+                  f"{m['wall_s']:.0f} s ({m['trajectories_per_s']:.0f} trajectories/s) | "
+                  f"{m['warm_wall_s']:.0f} s ({m['warm_trajectories_per_s']:.0f} trajectories/s) |"
+                  for m in report["memory"]]  # fmt: skip
     if report.get("work_precision"):
         n = report["work_precision"][0].get("seeds", "")
         lines += ["", f"Final-position error over {n} seeds against Dopri8 at dt = 0.01/128 on the same noise:", "",
