@@ -310,7 +310,6 @@ def simulate_batch(scenarios: Scenario, keys: PRNGKeyArray, spec: SimSpec) -> Si
     Pure; jit with ``spec`` static. Each trajectory's result depends only on its own scenario
     and key, bit for bit, whatever the batch around it (for batches of two or more).
     """
-    batch = keys.shape[0]
     dtype = scenarios.X0.dtype
     period = spec.period
     noise = jax.vmap(lambda key, std: sensor_noise(key, std, spec.n_samples, dtype))(
@@ -360,7 +359,6 @@ def simulate_batch(scenarios: Scenario, keys: PRNGKeyArray, spec: SimSpec) -> Si
     )(acc, alive, reason, t_div, scenarios)
     result = SimulationResult(metrics=values, final_state=final_state, trajectory=None)
     result = jax.tree.map(lambda leaf: jnp.moveaxis(leaf, -1, 0), result)
-    assert batch == jax.tree.leaves(result.metrics)[0].shape[0]
     return SimulationResult(result.metrics, result.final_state, records)
 
 
