@@ -317,6 +317,10 @@ def simulate_batch(scenarios: Scenario, keys: PRNGKeyArray, spec: SimSpec) -> Si
     )
     scenarios = jax.tree.map(lambda leaf: jnp.moveaxis(leaf, 0, -1), scenarios)
     noise = jnp.moveaxis(noise, 0, -1)  # (sample, output, batch)
+
+    def batch_first(tree):
+        return jax.tree.map(lambda leaf: jnp.moveaxis(leaf, -1, 0), tree)
+
     state0 = lanes(initial_state)(scenarios)
 
     def initial_carry(state0_one):
@@ -351,15 +355,13 @@ def simulate_batch(scenarios: Scenario, keys: PRNGKeyArray, spec: SimSpec) -> Si
     final_state, alive, reason, t_div, _, acc = carry
     if spec.save_trajectory:
         records = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last_record)
-        records = jax.tree.map(lambda leaf: jnp.moveaxis(leaf, -1, 0), records)
+        records = batch_first(records)
     values = lanes(
         lambda a, alive_, reason_, t_div_, s: metrics_lib.finalize(
             a, ~alive_, reason_, t_div_, spec.t_final, s.metrics, period, s.noise_std
         )
     )(acc, alive, reason, t_div, scenarios)
-    result = SimulationResult(metrics=values, final_state=final_state, trajectory=None)
-    result = jax.tree.map(lambda leaf: jnp.moveaxis(leaf, -1, 0), result)
-    return SimulationResult(result.metrics, result.final_state, records)
+    return SimulationResult(batch_first(values), batch_first(final_state), records)
 
 
 def simulate(scenario: Scenario, key: PRNGKeyArray, spec: SimSpec) -> SimulationResult:

@@ -245,10 +245,10 @@ def _source_digest() -> str:
     return digest.hexdigest()
 
 
-def exported_kernel(study: Study, example_args: tuple) -> tuple[Callable, Callable]:
+def exported_kernel(study: Study, example_args: tuple) -> Callable:
     """The study's kernel as a ``jax.export`` module over the flat list of input arrays.
 
-    Returns ``(program, flatten)``: ``program(*flatten(args))`` computes ``kernel(*args)``. When
+    ``program(*jax.tree.leaves(args))`` computes ``kernel(*args)``. When
     JAX's persistent compilation cache is on (the CLI turns it on), the serialized module is
     kept beside it, keyed by everything the kernel depends on, so that a warm start skips
     tracing and lowering as well as compiling. Cold or warm, the same module runs.
@@ -282,7 +282,7 @@ def exported_kernel(study: Study, example_args: tuple) -> tuple[Callable, Callab
                 store.atomic_write_bytes(path, bytes(exported.serialize()))
             except (OSError, ImportError):
                 pass  # an unwritable cache only costs time
-    return jax.jit(exported.call), jax.tree.leaves
+    return jax.jit(exported.call)
 
 
 def compile_per_device(jitted: Callable, example_args: tuple, devices) -> list:
@@ -345,12 +345,12 @@ class _ChunkRunner:
                 for i in range(len(self.devices))
             ]
             if self.executables is None:
-                program, self.flatten = exported_kernel(self.study, slices[0])
+                program = exported_kernel(self.study, slices[0])
                 self.executables = compile_per_device(
-                    program, self.flatten(slices[0]), self.devices
+                    program, jax.tree.leaves(slices[0]), self.devices
                 )
             pending = [
-                executable(*jax.device_put(self.flatten(part), device))
+                executable(*jax.device_put(jax.tree.leaves(part), device))
                 for executable, part, device in zip(self.executables, slices, self.devices)
             ]
             parts = jax.device_get(pending)

@@ -12,6 +12,8 @@ RK4 and the straightforward diffrax program (Tsit5, PID controller, ``jump_ts`` 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import json
 import os
 import platform
@@ -195,14 +197,18 @@ def final_positions(scenario, spec, keys):
 STEPS = (0.01, 0.005, 0.01 / 3, 0.0025)
 
 
-def work_precision(batch=64):
-    import dataclasses
-
+@functools.cache
+def reference_final_positions(batch):
+    """Final positions of seeds ``key(1)`` split ``batch`` ways, by Dopri8 at dt = 0.01/128."""
     _, scenario, spec = paper()
     keys = jax.random.split(jax.random.key(1), batch)
-    reference = final_positions(
-        scenario, dataclasses.replace(spec, solver="dopri8", dt=0.01 / 128), keys
-    )[1]
+    tight = dataclasses.replace(spec, solver="dopri8", dt=0.01 / 128)
+    return keys, np.asarray(final_positions(scenario, tight, keys)[1])
+
+
+def work_precision(batch=64):
+    _, scenario, spec = paper()
+    keys, reference = reference_final_positions(batch)
     rows = []
     for solver in ("heun", "bosh3", "rk4", "tsit5", "dopri5"):
         for dt in STEPS:
@@ -226,11 +232,9 @@ FLOAT32_SCRIPT = """
 import json, sys, time
 sys.path.insert(0, {here!r})
 import jax, numpy as np
-from benchmark import device_runner, paper, timed
+from benchmark import device_runner, final_positions, paper, timed
 _, scenario, spec = paper()
-keys = jax.random.split(jax.random.key(1), {batch})
-run = device_runner(scenario, spec, len(keys), lambda result: result.final_state.X[:, :3])
-x = np.asarray(run(keys))
+x = np.asarray(final_positions(scenario, spec, jax.random.split(jax.random.key(1), {batch}))[1])
 big = jax.random.split(jax.random.key(0), 1024)
 run_big = device_runner(scenario, spec, 1024)
 print(json.dumps({{"final_positions": x.tolist(), "trajectories_per_s": 1024 / timed(run_big, big)}}))
@@ -239,13 +243,7 @@ print(json.dumps({{"final_positions": x.tolist(), "trajectories_per_s": 1024 / t
 
 def float32_mode(batch=64):
     """The default solver in 32-bit floats (QUADJAX_X64=0): speed, and error against 64 bits."""
-    import dataclasses
-
-    _, scenario, spec = paper()
-    keys = jax.random.split(jax.random.key(1), batch)
-    reference = final_positions(
-        scenario, dataclasses.replace(spec, solver="dopri8", dt=0.01 / 128), keys
-    )[1]
+    _, reference = reference_final_positions(batch)
     script = FLOAT32_SCRIPT.format(here=str(HERE), batch=batch)
     proc = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True,
