@@ -3,6 +3,12 @@
 Implements Guisser & Medromi, "A High Gain Observer and Sliding Mode Controller for an
 Autonomous Quadrotor Helicopter", with the corrections listed in the README.
 
+The model's functions (plant, coordinates, observer, controller, reference) take one
+trajectory's arrays, shaped as their annotations say, or a batch of trajectories held in extra
+trailing axes of every argument: they index and stack along leading axes only and broadcast
+over the rest. The closed loop integrates whole batches this way, each model scalar a
+contiguous vector over the batch.
+
 64-bit floats are the default; set ``QUADJAX_X64=0`` before importing to compute in 32 bits.
 Importing quadjax sets ``EQX_ON_ERROR=nan`` unless it is already set, and, when JAX has not
 started yet and nothing else asks for a CPU device count, exposes one CPU device per available

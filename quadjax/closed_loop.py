@@ -15,14 +15,12 @@ only the discrete choices in :class:`SimSpec` are static, so a study compiles on
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
 from typing import Literal
 
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from . import metrics as metrics_lib
@@ -31,34 +29,9 @@ from .coordinates import attitude_trig, canonical_in_domain, from_canonical, to_
 from .observer import ObserverGains, ObserverState, initial_observer_state, observer_vector_field
 from .plant import OUTPUT_INDICES, Disturbance, QuadrotorParams, attitude_of, plant_vector_field
 from .reference import ReferenceKind, ReferenceParams, reference_derivatives
+from .solvers import SOLVERS, fixed_step_solve
 
 Feedback = Literal["output", "state"]
-
-
-class _RK4(diffrax.AbstractERK):
-    """Classical 4th-order Runge-Kutta (fixed steps only: it has no embedded error estimate)."""
-
-    tableau = diffrax.ButcherTableau(
-        a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])),
-        b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]),
-        b_error=np.zeros(4),
-        c=np.array([0.5, 0.5, 1.0]),
-    )
-    interpolation_cls = diffrax.ThirdOrderHermitePolynomialInterpolation.from_k
-
-    def order(self, terms):
-        return 4
-
-
-SOLVERS = {
-    "euler": (diffrax.Euler, 1, False),
-    "heun": (diffrax.Heun, 2, True),
-    "bosh3": (diffrax.Bosh3, 3, True),
-    "rk4": (_RK4, 4, False),
-    "tsit5": (diffrax.Tsit5, 5, True),
-    "dopri5": (diffrax.Dopri5, 5, True),
-    "dopri8": (diffrax.Dopri8, 8, True),
-}  # name: (class, order, has an error estimate for adaptive steps)
 
 
 @dataclass(frozen=True)
@@ -175,51 +148,56 @@ def lanes(fn):
     """``fn`` of one trajectory, applied to a batch held in the last axis of every array.
 
     The whole loop keeps the batch in the last (contiguous) axis, so that each scalar of the
-    model is one contiguous vector and XLA's loops over it vectorise.
+    model is one contiguous vector and XLA's loops over it vectorise. The vector field, where
+    the time goes, is called on the batch directly (the model's functions broadcast over
+    trailing axes); ``vmap`` there would move the batch to the front of every stacked vector
+    and fill the loop with transposes (1.5x slower).
     """
     return jax.vmap(fn, in_axes=-1, out_axes=-1)
 
 
 def _integrate_period(state, t0, scenarios, held_output, noise, spec: SimSpec):
-    """Integrate a batch (in the last axis) over one sample period; returns (state, solver_ok)."""
-    solver_cls, _, adaptive_capable = SOLVERS[spec.solver]
-    adaptive = spec.rtol is not None
-    if adaptive and not adaptive_capable:
+    """Integrate a batch (in the last axis) over one sample period; returns (state, solver_ok).
+
+    The period is integrated in its own time tau = t - t0 in [0, period], so that the step grid
+    is the same exact ``substeps`` steps in every period.
+    """
+    choice = SOLVERS[spec.solver]
+
+    def field(tau, y, args):
+        return closed_loop_vector_field(t0 + tau, y, (*args, spec))
+
+    args = (scenarios, held_output, noise)
+    if spec.rtol is None:
+        # Fixed steps: one solve of the whole batch, the model's functions taking the batch as
+        # their trailing axis (see the package docstring); that convention broadcasts a batch
+        # of scalars against a batch of vectors, whatever the caller's rank-promotion setting.
+        with jax.numpy_rank_promotion("allow"):
+            final = fixed_step_solve(
+                choice.fixed_step_solver(), field, state, args, spec.period, spec.substeps
+            )
+        return final, jnp.ones(held_output.shape[-1:], bool)
+    if choice.adaptive is None:
         raise ValueError(f"solver {spec.solver!r} has no error estimate for adaptive steps")
 
-    # Integrate in the period's own time tau = t - t0 in [0, period]: the step grid is then the
-    # same exact `substeps` steps in every period (with absolute times, t0 + period - t0 rounds
-    # and diffrax may insert an extra, uneven step).
-    def solve(y0, args, field):
-        if adaptive:
-            controller, max_steps = diffrax.PIDController(rtol=spec.rtol, atol=spec.atol), 4096
-        else:
-            controller, max_steps = diffrax.ConstantStepSize(), spec.substeps
+    def solve_one(y0, args_one):  # each trajectory chooses its own steps
         solution = diffrax.diffeqsolve(
             diffrax.ODETerm(field),
-            solver_cls(),
+            choice.adaptive(),
             t0=0.0,
             t1=spec.period,
             dt0=spec.period / spec.substeps,
             y0=y0,
-            args=args,
+            args=args_one,
             saveat=diffrax.SaveAt(t1=True),
-            stepsize_controller=controller,
-            max_steps=max_steps,
+            stepsize_controller=diffrax.PIDController(rtol=spec.rtol, atol=spec.atol),
+            max_steps=4096,
             throw=False,
         )
         final = jax.tree.map(lambda leaf: leaf[-1], solution.ys)
         return final, solution.result == diffrax.RESULTS.successful
 
-    def field_one(tau, y, args):
-        return closed_loop_vector_field(t0 + tau, y, (*args, spec))
-
-    args = (scenarios, held_output, noise)
-    if adaptive:  # each trajectory chooses its own steps
-        return lanes(lambda y, a: solve(y, a, field_one))(state, args)
-    # Fixed steps: one solve of the whole batch, whose step grid is shared anyway.
-    final, ok = solve(state, args, lambda tau, y, a: lanes(partial(field_one, tau))(y, a))
-    return final, jnp.broadcast_to(ok, held_output.shape[-1:])
+    return lanes(solve_one)(state, args)
 
 
 def _state_is_finite(state: ClosedLoopState):
@@ -308,7 +286,9 @@ def simulate_batch(scenarios: Scenario, keys: PRNGKeyArray, spec: SimSpec) -> Si
     """Run a batch of closed-loop trajectories: the leading axis of every leaf and of ``keys``.
 
     Pure; jit with ``spec`` static. Each trajectory's result depends only on its own scenario
-    and key, bit for bit, whatever the batch around it (for batches of two or more).
+    and key, and is bit-reproducible for a given batch size. Across batch sizes it agrees to
+    rounding (about 1e-13 relative): XLA compiles vector loops whose fused multiply-adds depend
+    on the batch shape and on a trajectory's place in it.
     """
     dtype = scenarios.X0.dtype
     period = spec.period
@@ -350,6 +330,9 @@ def simulate_batch(scenarios: Scenario, keys: PRNGKeyArray, spec: SimSpec) -> Si
 
     carry = lanes(initial_carry)(state0)
     last = spec.n_samples - 1
+    # Reverse mode keeps one carry per sample period and recomputes the period's steps, so
+    # gradients through a long horizon need little memory (CSE is harmless inside a scan).
+    interval = jax.checkpoint(interval, prevent_cse=False)
     carry, records = jax.lax.scan(interval, carry, (jnp.arange(last, dtype=dtype), noise[:last]))
     carry, _, _, last_record = at_sample(carry, jnp.asarray(last, dtype) * period, noise[last])
     final_state, alive, reason, t_div, _, acc = carry

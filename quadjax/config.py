@@ -162,7 +162,7 @@ class SimConfig(_Section):
     def _tolerances(self):
         if (self.rtol is None) != (self.atol is None):
             raise _KeyError("atol" if self.atol is None else "rtol", "give both rtol and atol")
-        if self.rtol is not None and not SOLVERS[self.solver][2]:
+        if self.rtol is not None and SOLVERS[self.solver].adaptive is None:
             raise _KeyError("solver", f"{self.solver} has no error estimate for rtol/atol")
         return self
 

@@ -13,7 +13,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .plant import Attitude, QuadrotorParams, thrust_direction
+from .plant import Attitude, QuadrotorParams, thrust_direction, times_e3
 from .small_linalg import dot
 
 Switching = Literal["sign", "tanh", "sat"]
@@ -119,7 +119,7 @@ def tracking_errors(
     ``xi_ref`` holds $\xi_d$ and its derivatives up to order 4 (shape 5 x 3), ``psi_ref`` holds
     $\psi_d, \dot\psi_d, \ddot\psi_d$. Uses $\ddot\xi = (u_1/m) w - g e_3$ and eq. (11).
     """
-    accel = thrust_direction(att) * u1 / model.m - jnp.array([0.0, 0.0, 1.0]) * model.g
+    accel = thrust_direction(att) * u1 / model.m - times_e3(model.g)
     xi_derivs = jnp.stack([X[0:3], X[3:6], accel, position_jerk(X, att, u1, u1_dot, model)])
     eps_xi = xi_derivs - xi_ref[:4]
     eps_psi = jnp.stack([X[8], X[11]]) - psi_ref[:2]

@@ -82,6 +82,12 @@ def attitude_of(X: Float[Array, "12"]) -> Attitude:
     return Attitude(jnp.sin(phi), jnp.cos(phi), jnp.sin(theta), jnp.cos(theta))
 
 
+def times_e3(value) -> Float[Array, "3"]:
+    """$v\\,e_3 = (0, 0, v)$."""
+    zero = jnp.zeros_like(value)
+    return jnp.stack([zero, zero, value])
+
+
 def thrust_direction(att: Attitude) -> Float[Array, "3"]:
     r"""Unit thrust direction $w(\eta) = (s_\theta, -c_\theta s_\phi, c_\theta c_\phi)$.
 
@@ -124,9 +130,7 @@ def plant_vector_field(
     phi_dot, theta_dot, psi_dot = X[9], X[10], X[11]
     a1, a2, a3 = params.a_coeffs
     b1, b2, b3 = params.b_coeffs
-    accel = (
-        thrust_direction(attitude_of(X)) * u[0] / params.m - jnp.array([0.0, 0.0, 1.0]) * params.g
-    )
+    accel = thrust_direction(attitude_of(X)) * u[0] / params.m - times_e3(params.g)
     angular_accel = jnp.stack(
         [
             a1 * theta_dot * psi_dot + b1 * u[1],

@@ -190,10 +190,10 @@ def run_sweep(
 
     Each chunk is split evenly over the local devices. By default every device runs the same
     single-device executable on its slice (dispatched asynchronously, so devices work in
-    parallel), which keeps results bit-identical for any chunk size and device count. With
-    ``spmd`` the chunk is one array sharded over the devices (``jax.sharding``) and compiled as
-    one partitioned program; XLA then fuses floating-point operations differently, and results
-    agree with the default to about 1e-15 relative, not bitwise.
+    parallel). With ``spmd`` the chunk is one array sharded over the devices
+    (``jax.sharding``) and compiled as one partitioned program. Results are bit-reproducible
+    for a given chunk size, device count and ``spmd`` choice (a resumed sweep keeps its chunk
+    size); other layouts agree to rounding (see :func:`quadjax.closed_loop.simulate_batch`).
     """
     out = Path(out)
     process_index, process_count = jax.process_index(), jax.process_count()

@@ -41,6 +41,22 @@ def assert_same_dataset(a, b):
         assert np.array_equal(a[name].values, b[name].values, equal_nan=True), name
 
 
+def assert_equal_to_rounding(a, b, rtol=1e-11):
+    """Two result datasets of different batch layouts (chunk size, sub-batch, device count).
+
+    Floating-point values agree to rounding, everything else exactly: the batch a trajectory
+    is computed in shapes the compiled vector loops and their fused multiply-adds, hence the
+    last bits (differences seen: 6e-14 relative).
+    """
+    assert set(a.data_vars) == set(b.data_vars)
+    for name in a.data_vars:
+        x, y = a[name].values, b[name].values
+        if np.issubdtype(x.dtype, np.floating):
+            np.testing.assert_allclose(x, y, rtol=rtol, atol=1e-300, equal_nan=True, err_msg=name)
+        else:
+            assert np.array_equal(x, y), name
+
+
 def tree_allclose(a, b, rtol=1e-10, atol=1e-12):
     leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
     return len(leaves_a) == len(leaves_b) and all(

@@ -12,9 +12,10 @@ import pytest
 
 import quadjax
 from quadjax import closed_loop as cl
+from quadjax.coordinates import to_canonical
 from quadjax.metrics import DIVERGENCE_REASONS
 
-from .helpers import config, run, tree_allclose
+from .helpers import config, random_inputs, random_states, run, tree_allclose
 
 
 def final_position(cfg, solver, dt, seed=0):
@@ -42,6 +43,42 @@ def test_results_do_not_depend_on_the_step_beyond_solver_error():
 
 def broadcast(scenario, n):
     return jax.tree.map(lambda leaf: jnp.broadcast_to(leaf, (n, *leaf.shape)), scenario)
+
+
+def test_vector_field_on_a_trailing_batch_equals_each_trajectory():
+    """The model's functions take a batch in trailing axes: lanes with different parameters,
+    gains, states and a moving reference give what each lane gives alone."""
+    cfg = config("reference.kind=helix", "disturbance.force_x=0.1", "disturbance.torque_psi=0.01")
+    spec = cfg.to_spec()
+    n, rng = 5, np.random.default_rng(3)
+
+    def vary(leaf):  # each lane's parameters scaled by its own factor in [0.8, 1.2]
+        leaf = jnp.broadcast_to(leaf, (n, *jnp.shape(leaf)))
+        return leaf * jnp.asarray(rng.uniform(0.8, 1.2, size=leaf.shape))
+
+    scenarios = jax.tree.map(vary, cfg.to_scenario())
+    states = jax.vmap(cl.initial_state)(scenarios)
+    X = random_states(4, n)
+    states = eqx.tree_at(
+        lambda s: (s.X, s.observer.Z_hat, s.thrust),
+        states,
+        (X, jax.vmap(to_canonical)(X + 0.05 * random_states(5, n)), random_inputs(6, n)[:, :2]),
+    )
+    held, noise = jnp.asarray(rng.normal(size=(n, 4))), jnp.asarray(rng.normal(size=(n, 4)))
+    t = 1.3
+
+    def lanes_last(tree):
+        return jax.tree.map(lambda leaf: jnp.moveaxis(leaf, 0, -1), tree)
+
+    with jax.numpy_rank_promotion("allow"):  # a batch of scalars times a batch of vectors
+        batched = cl.closed_loop_vector_field(
+            t, lanes_last(states), (lanes_last(scenarios), held.T, noise.T, spec)
+        )
+    for i in range(n):
+        lane = jax.tree.map(lambda leaf: leaf[i], (states, scenarios, held, noise))
+        alone = cl.closed_loop_vector_field(t, lane[0], (*lane[1:], spec))
+        got = jax.tree.map(lambda leaf: leaf[..., i], batched)
+        assert tree_allclose(got, alone, rtol=1e-12, atol=1e-12)
 
 
 def test_batch_over_seeds_equals_loop():

@@ -227,7 +227,7 @@ def test_second_process_on_the_same_folder_is_refused(study_file, tmp_path):
 def test_same_study_twice_is_bit_identical_and_records_provenance(
     study_file, uninterrupted, tmp_path
 ):
-    run_sweep(load_study(study_file), tmp_path, chunk_size=24, progress=False)
+    run_sweep(load_study(study_file), tmp_path, chunk_size=2, progress=False)
     again = xr.open_zarr(tmp_path / "results.zarr").load()
     assert_same_dataset(again, uninterrupted)
     resolved = yaml.safe_load(again.attrs["study"])

@@ -18,7 +18,7 @@ from quadjax.metrics import DIVERGENCE_REASONS, METRIC_UNITS
 from quadjax.study import load_study
 from quadjax.sweep import run_sweep
 
-from .helpers import assert_same_dataset
+from .helpers import assert_equal_to_rounding, assert_same_dataset
 
 STUDY = """
 name: small
@@ -43,7 +43,7 @@ def study_file(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def reference(study_file, tmp_path_factory):
-    """The uninterrupted single-process run every other run must reproduce bit for bit."""
+    """The uninterrupted single-process run: other layouts reproduce it to rounding."""
     out = tmp_path_factory.mktemp("reference")
     run_sweep(load_study(study_file), out, chunk_size=6, progress=False)
     return xr.open_zarr(out / "results.zarr").load()
@@ -109,7 +109,7 @@ def test_summary_and_resolved_study(reference, study_file, tmp_path):
 @pytest.mark.parametrize("chunk_size", [1, 7, 64])
 def test_chunk_size_does_not_change_results(reference, study_file, tmp_path, chunk_size):
     run_sweep(load_study(study_file), tmp_path, chunk_size=chunk_size, progress=False)
-    assert_same_dataset(xr.open_zarr(tmp_path / "results.zarr").load(), reference)
+    assert_equal_to_rounding(xr.open_zarr(tmp_path / "results.zarr").load(), reference)
 
 
 def test_sub_batches_do_not_change_results(study_file):
@@ -118,7 +118,7 @@ def test_sub_batches_do_not_change_results(study_file):
     whole = jax.device_get(sweep.make_kernel(study)(*inputs))
     in_threes = jax.device_get(sweep.make_kernel(study, sub_batch=3)(*inputs))  # 3 + 3 + 2 (+1 pad)
     for name in whole:
-        np.testing.assert_array_equal(in_threes[name], whole[name], err_msg=name)
+        np.testing.assert_allclose(in_threes[name], whole[name], rtol=1e-11, err_msg=name)
 
 
 @pytest.mark.slow
@@ -127,8 +127,8 @@ def test_device_count_does_not_change_results(reference, study_file, tmp_path, c
     cli("sweep", study_file, "--out", tmp_path / "four", "--chunk-size", 8, env=env)
     four = xr.open_zarr(tmp_path / "four" / "results.zarr").load()
     assert "cpu:3" in four.attrs["devices"]
-    assert_same_dataset(four, reference)
-    # One SPMD program sharded over the devices agrees closely, though not bit for bit.
+    assert_equal_to_rounding(four, reference)
+    # One SPMD program sharded over the devices agrees closely too.
     cli("sweep", study_file, "--out", tmp_path / "spmd", "--chunk-size", 8, "--spmd", env=env)
     spmd = xr.open_zarr(tmp_path / "spmd" / "results.zarr").load()
     for name in ("iae_position", "estimation_rms_position"):
@@ -150,7 +150,11 @@ def test_killed_sweep_resumes_to_the_same_dataset(reference, study_file, tmp_pat
     assert 2 <= done_before < 10 and not (out / "results.zarr").exists()
     result = cli("sweep", study_file, "--out", out, "--chunk-size", 2, env=cli_env)
     assert f"({20 - 2 * done_before} computed now" in result.stdout
-    assert_same_dataset(xr.open_zarr(out / "results.zarr").load(), reference)
+    run_sweep(load_study(study_file), tmp_path / "uninterrupted", chunk_size=2, progress=False)
+    uninterrupted = xr.open_zarr(tmp_path / "uninterrupted" / "results.zarr").load()
+    resumed = xr.open_zarr(out / "results.zarr").load()
+    assert_same_dataset(resumed, uninterrupted)  # same layout: bit for bit
+    assert_equal_to_rounding(resumed, reference)
     assert len(list((out / "parts").glob("chunk-*.npz"))) == 10
     assert not list(out.glob(".*tmp*")) and not list((out / "parts").glob(".*"))
 
@@ -199,7 +203,7 @@ def test_diverging_grid_point_is_flagged_and_spares_its_neighbours(tmp_path):
     (tmp_path / "g.yaml").write_text(text.replace("[2.0, 1000.0, 3.0]", "[2.0, 3.0]"))
     run_sweep(load_study(tmp_path / "g.yaml"), tmp_path / "good", chunk_size=4, progress=False)
     alone = xr.open_zarr(tmp_path / "good" / "results.zarr").load()
-    assert_same_dataset(good, alone)
+    assert_equal_to_rounding(good, alone)
 
 
 def free_port() -> int:
@@ -228,7 +232,7 @@ def test_two_processes_split_the_work(reference, study_file, tmp_path, cli_env):
     ds = xr.open_zarr(out / "results.zarr").load()
     assert '"process_count": 2' in ds.attrs["devices"]
     assert sorted(p.name for p in out.glob("timing-*.json")) == ["timing-0.json", "timing-1.json"]
-    assert_same_dataset(ds, reference)
+    assert_equal_to_rounding(ds, reference)
 
 
 @pytest.mark.slow
@@ -241,5 +245,10 @@ def test_kept_kernel_is_reused_and_a_damaged_one_rebuilt(reference, study_file, 
     cli("sweep", study_file, "--out", tmp_path / "second", env=env)
     assert kernels[0].stat().st_size > 1000  # rebuilt
     cli("sweep", study_file, "--out", tmp_path / "third", env=env)  # from the kept kernel
-    for name in ("first", "second", "third"):
-        assert_same_dataset(xr.open_zarr(tmp_path / name / "results.zarr").load(), reference)
+    first, second, third = (
+        xr.open_zarr(tmp_path / name / "results.zarr").load()
+        for name in ("first", "second", "third")
+    )
+    assert_same_dataset(first, second)
+    assert_same_dataset(first, third)
+    assert_equal_to_rounding(first, reference)
