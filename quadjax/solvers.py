@@ -76,19 +76,25 @@ class UnrolledERK(diffrax.AbstractSolver):
         return terms.vf(t0, y0, args) if self.tableau.fsal else None
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
-        del made_jump  # the first stage is recomputed after a jump by a fresh `init`
         tableau, h = self.tableau, t1 - t0
 
         def combine(coefficients, stages):
             used = [(a, k) for a, k in zip(coefficients, stages) if a != 0.0]
             weights = [a for a, _ in used]
+            if not used:
+                return y0
 
             def leaf(y, *ks):
                 return y + h * functools.reduce(operator.add, [a * k for a, k in zip(weights, ks)])
 
             return jax.tree.map(leaf, y0, *[k for _, k in used])
 
-        first = solver_state if tableau.fsal else terms.vf(t0, y0, args)
+        if not tableau.fsal:
+            first = terms.vf(t0, y0, args)
+        elif made_jump is False:  # known at trace time (as in `fixed_step_solve`)
+            first = solver_state
+        else:  # after a jump in the vector field the kept last stage is stale
+            first = jax.lax.cond(made_jump, lambda: terms.vf(t0, y0, args), lambda: solver_state)
         stages = [first]
         for c, a in zip(tableau.c, tableau.a_lower):
             stages.append(terms.vf(t0 + c * h, combine(a, stages), args))

@@ -31,6 +31,19 @@ def test_same_steps_as_diffrax_own_solver(name):
     np.testing.assert_allclose(ours, theirs, rtol=1e-13, atol=1e-14)
 
 
+def test_first_same_as_last_stage_is_recomputed_after_a_jump():
+    """A step flagged as after a jump ignores the kept (stale) last stage; one that is not uses it."""
+    solver, term = SOLVERS["bosh3"].fixed_step_solver(), diffrax.ODETerm(field)
+    fresh = solver.init(term, 0.3, 0.4, Y0, None)
+    stale = fresh + 1.0
+
+    def step(state, jumped):
+        return solver.step(term, 0.3, 0.4, Y0, None, state, jumped)[0]
+
+    np.testing.assert_array_equal(step(stale, jnp.asarray(True)), step(fresh, False))
+    assert not np.allclose(step(stale, jnp.asarray(False)), step(fresh, False))
+
+
 def test_first_same_as_last_matches_diffrax():
     for name, choice in SOLVERS.items():
         if choice.adaptive is not None:
