@@ -1,5 +1,6 @@
 """The compiled closed loop: convergence order, batching, recompilation, faults, gradients."""
 
+import functools
 import os
 import subprocess
 import sys
@@ -22,11 +23,19 @@ def final_position(cfg, solver, dt, seed=0):
     return np.asarray(run(cfg, seed=seed, solver=solver, dt=dt).final_state.X[:3])
 
 
+ORDER_TEST = ("sim.t_final=0.5", "metrics.transient=0.2")
+
+
+@functools.cache
+def order_test_reference():
+    return final_position(config(*ORDER_TEST), "dopri8", 0.01 / 128)
+
+
 @pytest.mark.parametrize("solver, order", [("rk4", 4), ("heun", 2), ("bosh3", 3)])
 def test_observed_convergence_order(solver, order):
     """log(error) vs log(dt) has the solver's nominal slope (paper loop, noise on, 0.5 s)."""
-    cfg = config("sim.t_final=0.5", "metrics.transient=0.2")
-    reference = final_position(cfg, "dopri8", 0.01 / 128)
+    cfg = config(*ORDER_TEST)
+    reference = order_test_reference()
     dts = 0.01 / np.array([4, 8, 16, 32])
     errors = [np.linalg.norm(final_position(cfg, solver, dt) - reference) for dt in dts]
     slope = np.polyfit(np.log(dts), np.log(errors), 1)[0]
@@ -70,13 +79,14 @@ def test_vector_field_on_a_trailing_batch_equals_each_trajectory():
     def lanes_last(tree):
         return jax.tree.map(lambda leaf: jnp.moveaxis(leaf, 0, -1), tree)
 
-    with jax.numpy_rank_promotion("allow"):  # a batch of scalars times a batch of vectors
-        batched = cl.closed_loop_vector_field(
-            t, lanes_last(states), (lanes_last(scenarios), held.T, noise.T, spec)
-        )
+    @jax.jit
+    def field(state, scenario, held, noise):
+        with jax.numpy_rank_promotion("allow"):  # a batch of scalars times a batch of vectors
+            return cl.closed_loop_vector_field(t, state, (scenario, held, noise, spec))
+
+    batched = field(lanes_last(states), lanes_last(scenarios), held.T, noise.T)
     for i in range(n):
-        lane = jax.tree.map(lambda leaf: leaf[i], (states, scenarios, held, noise))
-        alone = cl.closed_loop_vector_field(t, lane[0], (*lane[1:], spec))
+        alone = field(*jax.tree.map(lambda leaf: leaf[i], (states, scenarios, held, noise)))
         got = jax.tree.map(lambda leaf: leaf[..., i], batched)
         assert tree_allclose(got, alone, rtol=1e-12, atol=1e-12)
 
@@ -227,7 +237,7 @@ def test_sample_and_hold_sensor_converges_noise_free():
 
 def test_adaptive_steps_reach_the_reference():
     cfg = config("sim.t_final=2", "metrics.transient=1")
-    reference = final_position(cfg, "dopri8", 0.01 / 128)
+    reference = final_position(cfg, "dopri8", 0.01 / 32)  # 8th order: ~1e-12 m off
     adaptive = run(cfg, solver="tsit5", rtol=1e-8, atol=1e-10).final_state.X[:3]
     np.testing.assert_allclose(adaptive, reference, atol=1e-7)
 
