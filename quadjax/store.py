@@ -180,6 +180,20 @@ def _wait_for_manifest(out: Path, study_hash: str, timeout_s: float = 120.0) -> 
     raise StoreError(f"{out}: process 0 did not create the sweep's manifest in {timeout_s:.0f} s")
 
 
+def remove_stale_temporaries(out: Path) -> None:
+    """Delete the temporary files of writers that were killed mid-write.
+
+    Call only once every part is written (no writer is active then).
+    """
+    for folder in (out, out / "parts"):
+        for path in folder.glob(".*.tmp-*"):
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                with contextlib.suppress(OSError):
+                    path.unlink()
+
+
 def part_path(out: Path, chunk: int) -> Path:
     return out / "parts" / f"chunk-{chunk:06d}.npz"
 

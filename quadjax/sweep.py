@@ -233,6 +233,7 @@ def run_sweep(
         multihost_utils.sync_global_devices("quadjax-sweep-parts-written")
     dataset_path = None
     if process_index == 0:
+        store.remove_stale_temporaries(out)  # every process has written its parts
         dataset_path = assemble(study, out, n_chunks, chunk_size)
     return SweepReport(out, n_total, computed, wall, dataset_path)
 

@@ -175,6 +175,15 @@ def test_repeated_sigkill_and_resume(study_file, uninterrupted, tmp_path):
     assert_same_dataset(xr.open_zarr(out / "results.zarr").load(), uninterrupted)
 
 
+def test_temporary_file_of_a_killed_writer_is_removed(study_file, uninterrupted, tmp_path):
+    run_sweep(load_study(study_file), tmp_path, chunk_size=2, progress=False)
+    stale = tmp_path / "parts" / ".chunk-000003.npz.tmp-99999"
+    stale.write_bytes(b"half a part")
+    run_sweep(load_study(study_file), tmp_path, chunk_size=2, progress=False)  # nothing to compute
+    assert not stale.exists()
+    assert_same_dataset(xr.open_zarr(tmp_path / "results.zarr").load(), uninterrupted)
+
+
 def test_write_error_keeps_no_half_written_part(study_file, uninterrupted, tmp_path, monkeypatch):
     out = tmp_path / "out"
     real_open = open
