@@ -4,8 +4,8 @@ Time is cut at the sensor samples $t_k = k/f_s$. Over each sample period the mea
 $n_k$ is held, and the plant, the observer with its Riccati gain and the controller's dynamic
 extension are integrated together with fixed steps ``dt`` that divide the period (the whole
 batch at once, by :func:`quadjax.solvers.fixed_step_solve`), or adaptively within the period
-(diffrax's ``diffeqsolve``, each trajectory choosing its steps). The noise never changes inside a solver step, so results do not
-depend on the step. At each sample the loop records what it needs (metrics, optionally the
+(diffrax's ``diffeqsolve``, each trajectory choosing its steps). The noise never changes inside
+a solver step, so results do not depend on the step. At each sample the loop records what it needs (metrics, optionally the
 trajectory) and checks for divergence: a diverged trajectory is frozen at its last good state,
 flagged with its reason and time, and never produces a NaN that reaches another trajectory.
 

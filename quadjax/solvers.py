@@ -4,8 +4,8 @@ Fixed steps run :class:`UnrolledERK`, a diffrax solver that writes a Butcher tab
 out at trace time: each stage is straight-line code that XLA fuses with the vector field.
 diffrax's own Runge-Kutta solvers loop over the stages, keeping them in a buffer combined by dot
 products, which is the right choice for compile time in large models; for the closed loop's small
-vector field that machinery, with ``diffeqsolve``'s per-step bookkeeping, took 30 % of the run
-time. :func:`fixed_step_solve` calls the solver's ``step`` in a loop. Adaptive steps use diffrax's
+vector field that machinery, with ``diffeqsolve``'s per-step bookkeeping, took a quarter of the
+run time. :func:`fixed_step_solve` calls the solver's ``step`` in a loop. Adaptive steps use diffrax's
 solvers and ``diffeqsolve`` unchanged.
 """
 
