@@ -5,7 +5,6 @@ Bad input ends with one line on stderr, ``quadjax: error: FILE: key: problem``, 
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -25,24 +24,12 @@ SetOption = Annotated[
 ]
 
 
-def _enable_compilation_cache() -> None:
-    """JAX's persistent compilation cache in a user folder (QUADJAX_CACHE_DIR to move it)."""
-    import jax
-
-    default = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "quadjax" / "jax"
-    cache_dir = Path(os.environ.get("QUADJAX_CACHE_DIR", default))
-    try:
-        cache_dir.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return  # an unwritable cache only costs compile time
-    jax.config.update("jax_compilation_cache_dir", str(cache_dir))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-
-
 @app.callback()
 def _setup() -> None:
-    # Before anything compiles: JAX reads the cache settings at its first compilation.
-    _enable_compilation_cache()
+    """Before JAX starts: 64-bit floats, one CPU device per core, the compilation cache."""
+    from .runtime import configure_from_environment
+
+    configure_from_environment()
 
 
 def _fail(message: str) -> None:
@@ -67,8 +54,9 @@ def _print_metrics(label: str, metrics: dict) -> None:
 
 
 def _run_config(path: Path | None, overrides: list[str], out: Path, title: str) -> dict:
-    from .config import ConfigError, load_scenario
-    from .single_run import write_run
+    from .api import write_run
+    from .config.files import ConfigError
+    from .config.scenario import load_scenario
 
     try:
         config = load_scenario(path, overrides)
@@ -105,7 +93,7 @@ def reproduce(
     set_: SetOption = None,
 ) -> None:
     """Reproduce the paper's section 6 (configs/paper.yaml) with and without sensor noise."""
-    from .config import shipped_config
+    from .config.files import shipped_config
 
     paper = shipped_config("paper.yaml")
     overrides = set_ or []
@@ -117,10 +105,31 @@ def reproduce(
 
 @app.command()
 def demo(
-    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("results/paper"),
+    out: Annotated[Path, typer.Option(help="Folder for paper/ and demo/.")] = Path("results"),
 ) -> None:
-    """The built-in default study: for now, the paper's reproduction."""
-    reproduce(out=out, set_=None)
+    """The built-in default study: the paper reproduced, a separation-region sweep (Theta x
+    initial-error size), its heatmaps, Theorem 1 evaluated, and the HTML report."""
+    import time
+
+    from .api import plot
+    from .config.files import shipped_config
+    from .config.study import load_study
+    from .engine.runner import run_sweep
+
+    start = time.perf_counter()
+    reproduce(out=out / "paper", set_=None)
+    study = load_study(shipped_config("demo.yaml"))
+    typer.echo(f"demo: sweeping {study.n_trajectories} trajectories into {out / 'demo'}")
+    run_sweep(study, out / "demo", force=True)
+    made = plot(out / "demo", theorem1=True)
+    rates = made["figures"][0].with_suffix(".csv")
+    typer.echo(
+        f"demo: {len(made['figures'])} figures with their numbers in {out / 'demo' / 'figures'}"
+    )
+    typer.echo(f"demo: success rate per cell in {rates}")
+    typer.echo(
+        f"demo: done in {time.perf_counter() - start:.0f} s; open the report: {made['report']}"
+    )
 
 
 @app.command()
@@ -144,9 +153,9 @@ def sweep(
     process_id: Annotated[int | None, typer.Option(min=0)] = None,
 ) -> None:
     """Run a Monte-Carlo study; resume it if OUT already holds part of it."""
-    from .config import ConfigError
-    from .store import StoreError
-    from .study import load_study
+    from .config.files import ConfigError
+    from .config.study import load_study
+    from .engine.store import StoreError
 
     try:
         spec = load_study(study, set_ or [])
@@ -154,7 +163,8 @@ def sweep(
         _fail(str(exc))
     if coordinator is not None or num_processes is not None:
         _start_distributed(coordinator, num_processes, process_id)
-    from .sweep import run_sweep, success_by_axis
+    from .analysis.summary import success_by_axis
+    from .engine.runner import run_sweep
 
     out = out or Path("results") / spec.config.name
     try:
@@ -193,13 +203,60 @@ def _start_distributed(coordinator, num_processes, process_id) -> None:
 
 
 @app.command()
+def plot(
+    results: Annotated[Path, typer.Argument(help="A sweep's output folder.")],
+    x: Annotated[str | None, typer.Option("--x", help="Axis along x (a dotted key).")] = None,
+    y: Annotated[str | None, typer.Option("--y", help="Axis along y.")] = None,
+    metric: Annotated[
+        str | None, typer.Option(help="Also draw this metric's median and 95th percentile.")
+    ] = None,
+    where: Annotated[
+        list[str] | None, typer.Option("--where", help="Fix an axis: --where key=value.")
+    ] = None,
+    level: Annotated[
+        list[float] | None, typer.Option("--level", help="Success level (repeatable).")
+    ] = None,
+    confidence: Annotated[float, typer.Option(help="Confidence of the intervals.")] = 0.95,
+    format_: Annotated[str, typer.Option("--format", help="png, svg or pdf.")] = "png",
+    theorem1: Annotated[
+        bool, typer.Option("--theorem1", help="Evaluate the paper's Theorem 1 (simulates again).")
+    ] = False,
+) -> None:
+    """Heatmaps (with their CSVs) and the HTML report of a sweep's results."""
+    from .analysis.cells import SelectionError
+    from .api import ResultsError, plot
+
+    fixed = {}
+    for item in where or []:
+        key, sep, value = item.partition("=")
+        try:
+            fixed[key.strip()] = float(value)
+        except ValueError:
+            _fail(f"--where {item}: expected key=number")
+        if not sep:
+            _fail(f"--where {item}: expected key=number")
+    if format_ not in ("png", "svg", "pdf"):
+        _fail(f"--format {format_}: expected png, svg or pdf")
+    try:
+        made = plot(results, x, y, metric, fixed, tuple(level or (0.5, 0.9)), confidence,
+                    format_, theorem1)  # fmt: skip
+    except (SelectionError, ResultsError) as exc:
+        _fail(str(exc))
+    typer.echo(f"wrote {len(made['figures'])} figures and their CSVs to {results}/figures/")
+    if made["theorem1"] is not None:
+        typer.echo(f"wrote {results}/theorem1.csv")
+    typer.echo(f"report: {made['report']}")
+
+
+@app.command()
 def validate(
     path: Annotated[Path, typer.Argument(help="Study or scenario YAML file.")],
     set_: SetOption = None,
 ) -> None:
     """Check a study (or scenario) file without running it."""
-    from .config import ConfigError, load_scenario, read_yaml
-    from .study import StudyConfig, load_study
+    from .config.files import ConfigError, read_yaml
+    from .config.scenario import load_scenario
+    from .config.study import StudyConfig, load_study
 
     try:
         data = read_yaml(path)

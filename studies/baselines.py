@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from quadjax.config import load_scenario
+from quadjax import load_scenario
 
 SIN_MAX = math.sin(0.4999 * math.pi)  # Phi^{-1} clips the sines of theta and phi to +-this
 E3 = np.array([0.0, 0.0, 1.0])
@@ -35,7 +35,7 @@ def _vehicle(p) -> SimpleNamespace:
 
 def paper_params() -> SimpleNamespace:
     """The numbers of the paper scenario (quadjax's defaults), read from ``load_scenario()``."""
-    s = load_scenario().to_scenario(array=np.asarray)
+    s = load_scenario().params(array=np.asarray)
     c = s.controller
     return SimpleNamespace(
         plant=_vehicle(s.plant),
@@ -50,7 +50,7 @@ def paper_params() -> SimpleNamespace:
         position=np.asarray(s.reference.position, dtype=float),
         yaw=float(s.reference.yaw),
         noise_std=float(s.noise_std),
-        thrust_min=float(s.metrics.thrust_min),
+        thrust_min=float(s.metrics.thrust_min_fraction * s.model.m * s.model.g),
         X0=np.asarray(s.X0, dtype=float),
         X_hat0=np.asarray(s.X_hat0, dtype=float),
     )

@@ -29,18 +29,27 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+import quadjax  # noqa: E402
+
+# As the command line does: 64-bit unless QUADJAX_X64=0, one CPU device per core (or
+# QUADJAX_CPU_DEVICES); the compilation cache only where a section measures it.
+_devices = os.environ.get("QUADJAX_CPU_DEVICES")
+quadjax.configure(
+    x64=os.environ.get("QUADJAX_X64", "1") != "0", cpu_devices=int(_devices) if _devices else None
+)
+
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-import quadjax  # noqa: E402
-from quadjax import closed_loop as cl  # noqa: E402
+from quadjax import simulation as cl  # noqa: E402
+from quadjax.engine import compile_per_device, in_sub_batches  # noqa: E402
 
 HORIZON = ["sim.t_final=10", "metrics.transient=5"]
 
 
 def paper(*overrides):
-    cfg = quadjax.load_scenario(None, [*HORIZON, *overrides])
-    return cfg, cfg.to_scenario(), cfg.to_spec()
+    scenario = quadjax.Scenario.from_mapping({}, "<benchmark>", [*HORIZON, *overrides])
+    return scenario, scenario.params(), scenario.spec()
 
 
 def broadcast(scenario, n):
@@ -50,8 +59,7 @@ def broadcast(scenario, n):
 def device_runner(scenario, spec, batch, output=lambda result: result.metrics["iae_position"]):
     """``run(keys)`` over ``batch`` noise keys the way sweeps run: split over the local devices
     (at least 2 trajectories each), one compiled single-device program per device, in
-    sub-batches of at most ``quadjax.sweep.sub_batch_size()``."""
-    from quadjax.sweep import compile_per_device, in_sub_batches
+    sub-batches of at most ``quadjax.engine.sub_batch_size()``."""
 
     devices = jax.local_devices()[: max(1, min(jax.local_device_count(), batch // 2))]
     size = -(-batch // len(devices))
@@ -100,12 +108,12 @@ import time
 start = time.perf_counter()
 import sys
 from pathlib import Path
-from quadjax import cli
-from quadjax.study import load_study
-from quadjax.sweep import run_sweep
-cli._enable_compilation_cache()  # what every quadjax command does first
+import quadjax
+from quadjax.runtime import configure_from_environment
+from quadjax.engine import run_sweep
+configure_from_environment()  # what every quadjax command does first
 first = []
-run_sweep(load_study(sys.argv[1]), Path(sys.argv[2]), progress=False,
+run_sweep(quadjax.load_study(sys.argv[1]), Path(sys.argv[2]), progress=False,
           on_chunk=lambda chunk: first.append(time.perf_counter() - start))
 print({"first_result_s": first[0], "total_s": time.perf_counter() - start})
 """
@@ -299,7 +307,7 @@ def straightforward_diffrax(batch):
 
         solution = diffrax.diffeqsolve(
             diffrax.ODETerm(field), diffrax.Tsit5(), 0.0, spec.t_final, spec.dt,
-            cl.initial_state(scenario),
+            cl.initial_state(scenario, spec),
             stepsize_controller=diffrax.PIDController(rtol=1e-6, atol=1e-8, jump_ts=times),
             max_steps=100_000,
         )  # fmt: skip

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import quadjax
+from quadjax.simulation import closed_loop as cl
 
 STATE_SCALES = np.array([3, 3, 3, 2, 2, 2, 0.6, 0.6, 3, 1.5, 1.5, 1.5])
 
@@ -30,8 +31,8 @@ def config(*overrides: str):
 
 
 def run(cfg, seed=0, save=False, **spec_changes):
-    spec = dataclasses.replace(cfg.to_spec(save_trajectory=save), **spec_changes)
-    return quadjax.simulate_jit(cfg.to_scenario(), jax.random.key(seed), spec)
+    spec = dataclasses.replace(cfg.spec(save_trajectory=save), **spec_changes)
+    return cl.simulate_jit(cfg.params(), jax.random.key(seed), spec)
 
 
 def assert_same_dataset(a, b):

@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 
-import quadjax
+from quadjax.simulation import closed_loop as cl
 from studies import baselines
 
 from .helpers import config
@@ -25,7 +25,7 @@ def jax_noise(scenario, spec, seed):
 
 
 def quadjax_final_X(scenario, spec, seed):
-    return np.asarray(quadjax.simulate_jit(scenario, jax.random.key(seed), spec).final_state.X)
+    return np.asarray(cl.simulate_jit(scenario, jax.random.key(seed), spec).final_state.X)
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +37,7 @@ def params():
 def loop_2s():
     """Paper scenario over 2 s: scenario, spec, noise (3, n_samples, 4), quadjax's final X."""
     cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
-    scenario, spec = cfg.to_scenario(), cfg.to_spec()
+    scenario, spec = cfg.params(), cfg.spec()
     noise = np.stack([jax_noise(scenario, spec, seed) for seed in KEYS])
     final = np.stack([quadjax_final_X(scenario, spec, seed) for seed in KEYS])
     return scenario, spec, noise, final
@@ -69,7 +69,7 @@ def test_numpy_rk4_matches_quadjax_over_uniformly_stepped_periods(params):
     The horizon stops at 0.12 s: from there on quadjax's step grid is not uniform (see below).
     """
     cfg = config("sim.t_final=0.12", "metrics.transient=0.05")
-    scenario, spec = cfg.to_scenario(), cfg.to_spec()
+    scenario, spec = cfg.params(), cfg.spec()
     noise = np.stack([jax_noise(scenario, spec, seed) for seed in KEYS])
     expected = np.stack([quadjax_final_X(scenario, spec, seed) for seed in KEYS])
     got = baselines.simulate_numpy_rk4(params, noise, spec.dt, spec.t_final, spec.rate_hz)

@@ -1,13 +1,14 @@
 """End to end, as a user runs it: quadjax run / reproduce."""
 
 import json
+import os
 import subprocess
 import sys
 
 import pytest
 import xarray as xr
 
-from quadjax.plant import INPUT_NAMES, STATE_NAMES
+from quadjax.model.plant import INPUT_NAMES, STATE_NAMES
 
 FIGURES = [
     "fig3_position_attitude.png",
@@ -71,14 +72,44 @@ def test_run_with_overrides_writes_its_files(tmp_path):
     assert float(abs(ds["y_meas"] - ds["X"].sel(state=["x", "y", "z", "psi"]).values).max()) == 0.0
 
 
-def test_32_bit_mode_runs_and_converges():
-    code = (
-        "import quadjax, jax; "
-        "cfg = quadjax.load_scenario(None, ['sensor.noise_std=0', 'sim.t_final=15', 'metrics.transient=10']); "
-        "r = quadjax.simulate_jit(cfg.to_scenario(), jax.random.key(0), cfg.to_spec()); "
-        "print(r.final_state.X.dtype, float(r.metrics['final_position_error']))"
-    )
-    env = dict(__import__("os").environ, QUADJAX_X64="0")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
-    dtype, error = proc.stdout.split()
-    assert dtype == "float32" and float(error) < 1e-2, proc.stderr
+def test_32_bit_mode_runs_and_converges(tmp_path):
+    """QUADJAX_X64=0 makes the command line compute in 32 bits, and the dataset says so."""
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text("sensor: {noise_std: 0}\nsim: {t_final: 15}\nmetrics: {transient: 10}\n")
+    env = dict(os.environ, QUADJAX_X64="0")
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadjax", "run", str(scenario), "--out", str(tmp_path / "run")],
+        capture_output=True, text=True, env=env,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    with xr.open_dataset(tmp_path / "run" / "trajectory.nc") as ds:
+        assert ds.attrs["precision"] == "float32"
+        assert float(ds["final_position_error"]) < 1e-2
+
+
+def test_a_binary_file_gives_one_line_and_exit_2(tmp_path):
+    path = tmp_path / "binary.yaml"
+    path.write_bytes(bytes(range(256)) * 4)
+    for command in ("run", "sweep", "validate"):
+        proc = subprocess.run(
+            [sys.executable, "-m", "quadjax", command, str(path)], capture_output=True, text=True
+        )
+        assert proc.returncode == 2, proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert lines == [f"quadjax: error: {path}: not a UTF-8 text file (byte 128 cannot be "
+                         "decoded); expected a YAML scenario or study"], proc.stderr  # fmt: skip
+
+
+def test_an_older_results_folder_is_refused_with_its_version(tmp_path):
+    study = tmp_path / "s.yaml"
+    study.write_text("name: s\nscenario: {sim.t_final: 1.0, metrics.transient: 0.5}\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "manifest.json").write_text('{"format": 1, "name": "s", "study_hash": "abc"}')
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadjax", "sweep", str(study), "--out", str(out)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert "was written by an older quadjax (results format 1" in proc.stderr
+    assert "use --force" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

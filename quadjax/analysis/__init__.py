@@ -1,0 +1,1 @@
+"""Results as labelled datasets, analysed after the run: success criterion, summaries."""

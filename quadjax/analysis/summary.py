@@ -1,0 +1,51 @@
+"""Summaries of a sweep's dataset: per grid point rates and cost quantiles, per-axis lines."""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from .success import success
+
+SUMMARY_COSTS = ("position_rms_window", "iae_position", "estimation_rms_position")
+
+
+def summary_table(ds: xr.Dataset, study, **thresholds):
+    """Per grid point: axis values, success and divergence rates, cost quantiles over seeds.
+
+    ``thresholds`` override the dataset's success criterion (see :func:`quadjax.success`).
+    """
+    import pandas as pd
+
+    ds = ds.assign(success=success(ds, **thresholds))
+    point_dims = [d.name for d in study.dimensions]
+    stacked = ds.stack(point=point_dims) if point_dims else ds.expand_dims(point=[0])
+    rows = []
+    for i in range(stacked.sizes["point"]):
+        sel = stacked.isel(point=i)
+        row = {key: float(sel[key]) for dim in study.dimensions for key in dim.values}
+        row["n"] = int(sel.sizes["seed"])
+        row["success_rate"] = float(sel["success"].mean())
+        row["diverged_rate"] = float(sel["diverged"].mean())
+        for cost in SUMMARY_COSTS:
+            if cost in sel:
+                values = sel[cost].values
+                finite = values[np.isfinite(values)]
+                for q in (5, 50, 95):
+                    row[f"{cost}_q{q:02d}"] = (
+                        float(np.percentile(finite, q)) if finite.size else float("nan")
+                    )
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def success_by_axis(ds: xr.Dataset, study, **thresholds) -> list[str]:
+    """Lines of a short table: the success rate along each dimension (others averaged)."""
+    ok = success(ds, **thresholds)
+    lines = [f"success rate {float(ok.mean()):.3f} over {study.n_trajectories} trajectories"]
+    for dim in study.dimensions:
+        rates = ok.mean([d for d in ok.dims if d != dim.name]).values
+        for key, values in dim.values.items():
+            cells = "  ".join(f"{v:.4g}: {r:.2f}" for v, r in zip(values, rates))
+            lines.append(f"  {key:<28} {cells}")
+    return lines

@@ -1,0 +1,308 @@
+"""The Python API: what the command line does, as functions returning xarray datasets."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import jax
+import xarray as xr
+
+from .analysis.datasets import (
+    metric_units,
+    metrics_dict,
+    provenance_attrs,
+    trajectory_dataset,
+)
+from .analysis.success import NOISE_VARIABLE, success
+from .config.scenario import Scenario
+from .config.study import Study, load_study
+from .engine.runner import run_sweep
+from .engine.store import FORMAT_VERSION
+from .runtime import precision
+from .simulation.closed_loop import simulate_jit
+from .simulation.divergence import DIVERGENCE_REASONS
+
+
+class ResultsError(Exception):
+    """A results folder that cannot be opened (one-line message)."""
+
+
+def _scenario(scenario, overrides) -> Scenario:
+    if isinstance(scenario, str | Path):
+        return Scenario.from_yaml(scenario, list(overrides))
+    scenario = Scenario.coerce(scenario)
+    if overrides:
+        from .config.files import apply_overrides
+
+        scenario = Scenario.from_mapping(
+            apply_overrides(scenario.to_dict(only_set=True), list(overrides), "<overrides>"),
+            "<overrides>",
+        )
+    return scenario
+
+
+def run(
+    scenario: Scenario | Mapping | str | Path | None = None, overrides: list[str] = ()
+) -> xr.Dataset:
+    """Simulate one scenario with its trajectory kept.
+
+    **Arguments:**
+
+    - ``scenario``: a :class:`Scenario`, a mapping of scenario keys (nested or dotted), the
+      path of a scenario file, or None for the paper's section 6.
+    - ``overrides``: ``dotted.key=value`` strings applied on top (as ``--set`` does).
+
+    **Returns:**
+
+    An ``xarray.Dataset`` over ``time`` (one row per sensor sample): ``X``, ``X_hat``, ``u``,
+    ``sigma``, ``y_meas``, ``reference``, ``rotor_speed``, and the metrics and divergence flags
+    as scalar variables, the variables of ``trajectory.nc`` and the keys of ``metrics.json``
+    (``success`` apart: evaluate it with :func:`quadjax.success`). Its attributes hold the
+    scenario (``scenario``, YAML), the success thresholds and the precision it ran in.
+    """
+    scenario = _scenario(scenario, overrides)
+    params = scenario.params()
+    result = simulate_jit(
+        params, jax.random.key(scenario.seed), scenario.spec(save_trajectory=True)
+    )
+    result = jax.device_get(jax.block_until_ready(result))
+    outcomes = dict(result.metrics)
+    outcomes[NOISE_VARIABLE] = params.noise_std
+    ds = trajectory_dataset(
+        jax.tree.map(lambda leaf: leaf[None], result.trajectory),
+        outcomes,
+        jax.tree.map(lambda leaf: leaf[None], params.plant),
+        scenario.sensor.rate_hz,
+        attrs={
+            **provenance_attrs(scenario.success_criterion(), precision()),
+            "scenario": scenario.to_yaml(),
+        },
+    )
+    reason = DIVERGENCE_REASONS[int(ds["divergence_reason"])]
+    ds.attrs["summary"] = (
+        f"diverged ({reason} at t = {float(ds['divergence_time']):.2f} s)"
+        if bool(ds["diverged"])
+        else "completed"
+    )
+    return ds
+
+
+def write_run(
+    scenario: Scenario | Mapping | str | Path | None, out_dir: str | Path, title: str | None = None
+) -> dict:
+    """Run a scenario and write ``trajectory.nc``, ``metrics.json``, ``config.yaml`` and the
+    figures into ``out_dir``; returns ``{"metrics", "figures", "dataset"}``."""
+    from .plotting import plot_paper_figures, plot_trajectory_summary
+
+    scenario = Scenario.coerce(scenario)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ds = run(scenario)
+    ds.to_netcdf(out_dir / "trajectory.nc")
+    metrics = metrics_dict(ds)
+    metrics["success"] = bool(success(ds))
+    metrics = dict(sorted(metrics.items()))
+    doc = {"metrics": metrics, "units": metric_units()}
+    (out_dir / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
+    (out_dir / "config.yaml").write_text(scenario.to_yaml())
+    figures = plot_paper_figures(ds, out_dir, title=title)
+    figures.append(plot_trajectory_summary(ds, out_dir / "summary.png"))
+    return {"metrics": metrics, "figures": figures, "dataset": ds}
+
+
+def sweep(
+    study: Mapping | str | Path | Study,
+    out: str | Path | None = None,
+    overrides: list[str] = (),
+    chunk_size: int = 1024,
+    force: bool = False,
+    progress: bool | None = False,
+    spmd: bool = False,
+) -> xr.Dataset:
+    """Run a Monte-Carlo study and return its dataset.
+
+    **Arguments:**
+
+    - ``study``: the path of a study file, or a mapping in the study-file form (``axes``,
+      ``n_seeds``, ``scenario``, ...; its ``base`` is relative to the working directory).
+    - ``out``: a folder to write the results to, resumably, exactly as ``quadjax sweep --out``
+      does (an interrupted call resumes where it stopped); None computes in memory.
+    - ``overrides``: ``key=value`` strings, as ``--set``.
+    - ``chunk_size``, ``force``, ``progress``, ``spmd``: as the command line's options.
+
+    **Returns:**
+
+    The ``results.zarr`` dataset: every metric, the divergence flags and ``noise_std`` over the
+    grid dimensions (one per axis, named by its dotted key) and ``seed``, loaded in memory.
+    Evaluate success with :func:`quadjax.success`.
+    """
+    if not isinstance(study, Study):
+        study = load_study(study, list(overrides))
+    if out is not None:
+        report = run_sweep(study, Path(out), chunk_size=chunk_size, force=force,
+                           progress=progress, spmd=spmd)  # fmt: skip
+        return open_results(report.out)
+    folder = Path(tempfile.mkdtemp(prefix="quadjax-sweep-"))
+    try:
+        run_sweep(study, folder / "out", chunk_size=chunk_size, progress=progress, spmd=spmd)
+        return open_results(folder / "out")
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _check_format(ds: xr.Dataset, path: Path) -> None:
+    found = ds.attrs.get("format")
+    if found == FORMAT_VERSION:
+        return
+    try:
+        writer = json.loads(ds.attrs.get("versions", "{}")).get("quadjax", "an older version")
+    except ValueError:
+        writer = "an older version"
+    raise ResultsError(
+        f"{path}: written by quadjax {writer} (results format {found or 1}); this version reads "
+        f"format {FORMAT_VERSION}: rerun the study with --force to recompute it"
+    )
+
+
+def open_results(path: str | Path, trajectories: bool = False) -> xr.Dataset:
+    """Open a results folder as a dataset (loaded in memory).
+
+    **Arguments:**
+
+    - ``path``: a sweep's output folder (``results.zarr``), or a run's (``trajectory.nc``), or
+      the path of either file.
+    - ``trajectories``: for a sweep, open its kept trajectories (``trajectories.nc``) instead.
+
+    **Returns:** the ``xarray.Dataset``. Raises :class:`ResultsError` for a folder that holds no
+    results, or results in a format this version does not read.
+    """
+    path = Path(path)
+    if path.is_dir():
+        if trajectories:
+            candidates = [path / "trajectories.nc"]
+        else:
+            candidates = [path / "results.zarr", path / "trajectory.nc"]
+        found = next((c for c in candidates if c.exists()), None)
+        if found is None:
+            names = " or ".join(c.name for c in candidates)
+            raise ResultsError(f"{path}: holds no {names} (not a finished quadjax results folder)")
+        path = found
+    if not path.exists():
+        raise ResultsError(f"{path}: no such results file or folder")
+    try:
+        if path.suffix == ".zarr":
+            with xr.open_zarr(path) as lazy:
+                ds = lazy.load()
+        else:
+            with xr.open_dataset(path) as lazy:
+                ds = lazy.load()
+    except (OSError, ValueError, KeyError) as exc:
+        raise ResultsError(f"{path}: cannot be read ({exc})") from None
+    if path.suffix == ".zarr":
+        _check_format(ds, path)
+    elif "success_criterion" not in ds.attrs:
+        raise ResultsError(
+            f"{path}: written by an older quadjax (no success criterion stored); rerun it"
+        )
+    return ds
+
+
+def plot(
+    results: str | Path,
+    x: str | None = None,
+    y: str | None = None,
+    metric: str | None = None,
+    where: Mapping[str, float] | None = None,
+    levels: tuple[float, ...] = (0.5, 0.9),
+    confidence: float = 0.95,
+    fmt: str = "png",
+    theorem1: bool = False,
+    **thresholds,
+) -> dict:
+    """Figures, their CSVs and the HTML report of a sweep's results folder.
+
+    **Arguments:**
+
+    - ``results``: a sweep's output folder.
+    - ``x``, ``y``, ``metric``, ``where``, ``levels``, ``confidence``, ``fmt``: as in
+      :func:`quadjax.plotting.heatmaps.plot_cells` (``quadjax plot``'s options).
+    - ``theorem1``: also evaluate the paper's Theorem 1 on the study's trajectories (with and
+      without noise) and write ``RESULTS/theorem1.csv`` (kept, and reused while the study's
+      hash is unchanged).
+    - ``**thresholds``: success thresholds overriding the study's.
+
+    **Returns:** ``{"figures": [...], "report": path, "theorem1": table or None}``; figures go
+    to ``RESULTS/figures/``, the report to ``RESULTS/report.html``.
+    """
+    from .plotting.heatmaps import plot_cells
+    from .plotting.report import describe, write_report
+
+    results = Path(results)
+    ds = open_results(results)
+    figures_dir = results / "figures"
+    paths = plot_cells(ds, figures_dir, x, y, metric, where, levels, confidence, fmt, **thresholds)
+    pngs = (
+        paths
+        if fmt == "png"
+        else plot_cells(
+            ds, figures_dir, x, y, metric, where, levels, confidence, "png", **thresholds
+        )
+    )  # the report embeds PNGs
+    captions = []
+    from .analysis.cells import cell_table
+
+    for path in pngs:
+        stem = path.stem
+        quantity = next(q for q in ("success", "diverged", "median", "p95")
+                        if stem.startswith(q) or f"_{q}_by_" in stem)  # fmt: skip
+        axes = stem.split("_by_", 1)[1].split("_x_")
+        table = cell_table(ds, axes, where, metric, confidence, levels, **thresholds)
+        captions.append((path, describe(table, quantity)))
+    table = summary = None
+    if theorem1:
+        table, summary = theorem1_table(results, ds, max(levels))
+    report = write_report(ds, results / "report.html", captions, table, summary)
+    return {"figures": paths, "report": report, "theorem1": table}
+
+
+def theorem1_table(results: Path, ds: xr.Dataset, level: float = 0.9):
+    """``RESULTS/theorem1.csv`` (computed, or reused for the same study hash) and a summary."""
+    import pandas as pd
+
+    from .analysis.theorem1 import certified_table, evaluate_study
+
+    path = results / "theorem1.csv"
+    marker = results / ".theorem1.hash"
+    study_hash = ds.attrs.get("study_hash", "")
+    if path.exists() and marker.exists() and marker.read_text() == study_hash:
+        table = pd.read_csv(path)
+    else:
+        study = load_study(results / "study.yaml")
+        noisy = certified_table(study, evaluate_study(study, noise=True))
+        quiet = certified_table(study, evaluate_study(study, noise=False))
+        table = noisy.copy()
+        for column in ("gamma_theta", "G", "certified", "success_rate"):
+            table[f"{column}_noise_free"] = quiet[column].values
+        table.to_csv(path, index=False)
+        marker.write_text(study_hash)
+    stable = table["success_rate"] >= level
+    certified = table["certified"].astype(bool)
+    share = float(certified[stable].mean()) if stable.any() else float("nan")
+    failed = int((certified & ~stable).sum())
+    failed_quiet = int(
+        (
+            table["certified_noise_free"].astype(bool) & (table["success_rate_noise_free"] < level)
+        ).sum()
+    )
+    summary = (
+        f"Theorem 1 certifies {int(certified.sum())} of {len(table)} grid points "
+        f"({int(table['certified_noise_free'].astype(bool).sum())} without noise); of the "
+        f"{int(stable.sum())} points with an empirical success rate of at least {level:.0%}, it "
+        f"certifies {share:.0%}. Certified points that fail that rate: {failed} with noise, "
+        f"{failed_quiet} without."
+    )
+    return table, summary

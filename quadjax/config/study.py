@@ -1,0 +1,468 @@
+"""Study files: a base scenario, the axes to sweep and the Monte-Carlo dimension.
+
+```yaml
+name: theta-k
+base: paper.yaml                    # scenario file, relative to this file (or shipped)
+scenario: {sim.t_final: 12}         # inline scenario keys, applied over the base
+axes:
+  observer.theta: [1, 2, 8]                       # a list
+  controller.k_xi: {linspace: [10, 20, 2]}        # linspace: [start, stop, n]
+  sensor.noise_std: {logspace: [0.01, 0.3, 4]}    # geometric from start to stop, n values
+  plant.m: {uniform: [0.4, 0.7], n: 5}            # drawn (also loguniform)
+link: [[observer.theta, controller.k_xi]]         # zipped axes move together
+design: {method: sobol, n: 16, ranges: {plant.Ix: [0.01, 0.02]}}  # or lhs; one dimension
+initial_error: {magnitude: 0.5}     # or {uniform: [0, 1]}, or an axis initial_error.magnitude
+n_seeds: 16
+seed: 0
+```
+
+The grid is the product of the independent axes, the linked groups and the design; every grid
+point is validated as a scenario before anything runs. Randomness (noise, initial-error
+direction and drawn magnitude) depends only on (study seed, seed index): the same seed index
+sees the same noise at every grid point (common random numbers), and results never depend on
+chunking, devices or processes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import zlib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, ClassVar, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ..analysis.success import SuccessCriterion
+from ..settings import declared_settings
+from ..simulation.metrics import METRIC_UNITS
+from .files import (
+    ConfigError,
+    InvalidKey,
+    apply_overrides,
+    expand_dotted_keys,
+    read_yaml,
+    set_dotted,
+    shipped_config,
+    validate_mapping,
+)
+from .scenario import Scenario, static_keys, valid_scenario_keys
+
+INITIAL_ERROR_AXIS = "initial_error.magnitude"
+# Keys that shape the compiled program: one study compiles one kernel, so they cannot be axes.
+STATIC_KEYS = static_keys()
+SCALAR_VECTOR_KEYS = {"controller.poles_xi"}  # a number p sweeps the triple pole (p, p, p)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+Count = Annotated[int, Field(ge=0)]
+Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
+Triple = Annotated[list[float], Field(min_length=3, max_length=3)]
+
+
+class _Range(_Strict):
+    @model_validator(mode="after")
+    def _count_and_sign(self):
+        values = getattr(self, self.form)
+        if len(values) == 3 and (values[2] != int(values[2]) or values[2] < 0):
+            raise InvalidKey(self.form, "the third value (n) must be a whole number >= 0")
+        if self.form.startswith("log") and min(values[:2]) <= 0:
+            raise InvalidKey(self.form, "start and stop must be positive")
+        return self
+
+
+class Linspace(_Range):
+    form: ClassVar[str] = "linspace"
+    linspace: Triple
+
+
+class Logspace(_Range):
+    form: ClassVar[str] = "logspace"
+    logspace: Triple
+
+
+class Uniform(_Range):
+    form: ClassVar[str] = "uniform"
+    uniform: Pair
+    n: Count
+
+
+class LogUniform(_Range):
+    form: ClassVar[str] = "loguniform"
+    loguniform: Pair
+    n: Count
+
+
+AXIS_FORMS = {
+    "linspace": Linspace,
+    "logspace": Logspace,
+    "uniform": Uniform,
+    "loguniform": LogUniform,
+}
+AXIS_FORMS_HELP = (
+    "expected a list of numbers, {linspace: [start, stop, n]}, {logspace: [start, stop, n]}, "
+    "{uniform: [low, high], n: N} or {loguniform: [low, high], n: N}"
+)
+
+
+def parse_axis(key: str, spec: Any, source: str):
+    """A list of numbers or one of the AXIS_FORMS; one-line ConfigError otherwise."""
+    where = f"{source}: axes.{key}"
+    if isinstance(spec, list):
+        if not spec:
+            raise ConfigError(f"{where}: empty axis")
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in spec):
+            raise ConfigError(f"{where}: {AXIS_FORMS_HELP}")
+        if not all(np.isfinite(spec)):
+            raise ConfigError(f"{where}: values must be finite numbers")
+        return [float(v) for v in spec]
+    form = next((f for f in AXIS_FORMS if isinstance(spec, dict) and f in spec), None)
+    if form is None:
+        raise ConfigError(f"{where}: {AXIS_FORMS_HELP}")
+    try:
+        parsed = AXIS_FORMS[form].model_validate(spec)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        ctx_error = (error.get("ctx") or {}).get("error")
+        if ctx_error is not None and hasattr(ctx_error, "message"):
+            raise ConfigError(f"{where}.{ctx_error.key}: {ctx_error.message}") from None
+        detail = ".".join(str(p) for p in error["loc"])
+        raise ConfigError(f"{where}.{detail}: {error['msg'].lower()}") from None
+    return parsed
+
+
+class Design(_Strict):
+    """A space-filling design over several keys jointly (one grid dimension, ``design``)."""
+
+    method: Literal["sobol", "lhs"]
+    n: Annotated[int, Field(ge=1)]
+    ranges: dict[str, Pair]
+    log: list[str] = []
+
+
+class MagnitudeRange(_Strict):
+    uniform: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)]
+
+
+class InitialError(_Strict):
+    """Random initial estimate error X_hat0 = X0 + magnitude * (weights * d), d uniform on the sphere."""
+
+    magnitude: Annotated[float, Field(ge=0)] | MagnitudeRange = 0.0
+    weights: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=12, max_length=12)] = [
+        1.0
+    ] * 12
+
+
+class StudyConfig(_Strict):
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
+    base: str | None = None
+    scenario: dict[str, Any] = {}
+    axes: dict[str, Any] = {}  # key -> AxisSpec, parsed in load_study for clearer messages
+    link: list[Annotated[list[str], Field(min_length=2)]] = []
+    design: Design | None = None
+    n_seeds: Annotated[int, Field(ge=1)] = 1
+    seed: Annotated[int, Field(ge=0)] = 0
+    initial_error: InitialError | None = None
+    metrics: list[str] | None = None  # kept metrics (default: all)
+    keep_trajectories: Annotated[int, Field(ge=0)] = 0  # full trajectories of the first seeds
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        for group in self.link:
+            for key in group:
+                if key not in self.axes:
+                    raise InvalidKey("link", f"{key} is linked but is not an axis")
+        linked = [key for group in self.link for key in group]
+        if len(linked) != len(set(linked)):
+            raise InvalidKey("link", "an axis appears in more than one linked group")
+        if self.metrics is not None:
+            for name in self.metrics:
+                if name not in METRIC_UNITS:
+                    raise InvalidKey("metrics", f"unknown metric {name!r}")
+        if INITIAL_ERROR_AXIS in self.axes and self.initial_error is None:
+            self.initial_error = InitialError()
+        return self
+
+
+@dataclass(frozen=True)
+class Dimension:
+    """One dimension of the result grid: its name and the keys (with values) moving along it."""
+
+    name: str
+    values: dict[str, np.ndarray]  # key -> values along this dimension (all the same length)
+
+    @property
+    def size(self) -> int:
+        return len(next(iter(self.values.values())))
+
+
+@dataclass
+class Study:
+    """A validated study, expanded to its grid."""
+
+    config: StudyConfig
+    source: str
+    base: dict  # the scenario mapping (base file + inline keys), before axes
+    dimensions: list[Dimension]
+    scenarios: list[Scenario]  # one per grid point, in C order of the dimensions
+    error_bounds: np.ndarray  # (n_points, 2): initial-error magnitude drawn in [lo, hi]
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(d.size for d in self.dimensions)
+
+    @property
+    def n_points(self) -> int:
+        return len(self.scenarios)
+
+    @property
+    def n_trajectories(self) -> int:
+        return self.n_points * self.config.n_seeds
+
+    @property
+    def metric_names(self) -> list[str]:
+        return list(self.config.metrics or METRIC_UNITS)
+
+    def resolved(self) -> dict:
+        """The study as run: every default filled in (written to OUT/study.yaml)."""
+        doc = self.config.model_dump(mode="json", exclude_none=True)
+        doc["scenario"] = Scenario.model_validate(self.base).to_dict()
+        doc.pop("base", None)
+        doc["grid"] = {
+            d.name: {k: v.tolist() for k, v in d.values.items()} for d in self.dimensions
+        }
+        return doc
+
+    def digest(self) -> str:
+        """Hash of everything that determines the computed numbers.
+
+        Not chunking, not devices, and not the success thresholds, which are applied to the
+        stored metrics after the run (:func:`quadjax.success`).
+        """
+        doc = self.resolved()
+        for name in declared_settings(SuccessCriterion):
+            doc["scenario"]["metrics"].pop(name, None)
+        text = json.dumps(doc, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def success_criterion(self) -> SuccessCriterion:
+        """The study's success thresholds (its scenario's ``metrics.*`` success keys)."""
+        return self.scenarios[0].success_criterion()
+
+
+def axis_values(key: str, spec, seed: int) -> np.ndarray:
+    if isinstance(spec, list):
+        return np.asarray(spec, dtype=float)
+    if isinstance(spec, Linspace):
+        start, stop, n = spec.linspace
+        return np.linspace(start, stop, int(n))
+    if isinstance(spec, Logspace):
+        start, stop, n = spec.logspace
+        return np.geomspace(start, stop, int(n))
+    rng = np.random.default_rng([seed, zlib.crc32(key.encode())])
+    if isinstance(spec, Uniform):
+        return np.sort(rng.uniform(*spec.uniform, size=spec.n))
+    lo, hi = np.log(spec.loguniform)
+    return np.sort(np.exp(rng.uniform(lo, hi, size=spec.n)))
+
+
+def design_values(design: Design, seed: int) -> dict[str, np.ndarray]:
+    from scipy.stats import qmc
+
+    keys = list(design.ranges)
+    if design.method == "sobol":
+        sampler = qmc.Sobol(d=len(keys), scramble=True, seed=seed)
+    else:
+        sampler = qmc.LatinHypercube(d=len(keys), seed=seed)
+    unit = sampler.random(design.n)
+    values = {}
+    for j, key in enumerate(keys):
+        lo, hi = design.ranges[key]
+        if key in design.log:
+            values[key] = np.exp(np.log(lo) + unit[:, j] * (np.log(hi) - np.log(lo)))
+        else:
+            values[key] = lo + unit[:, j] * (hi - lo)
+    return values
+
+
+_SCENARIO_KEYS = set(valid_scenario_keys())
+
+
+def _check_axis_key(key: str, where: str, source: str) -> None:
+    if key == INITIAL_ERROR_AXIS:
+        return
+    if key.startswith("metrics.") and key.split(".", 1)[1] in declared_settings(SuccessCriterion):
+        raise ConfigError(
+            f"{source}: {where}.{key}: a success threshold is not swept: it is applied after "
+            "the run (quadjax.success(dataset, ...))"
+        )
+    if key in STATIC_KEYS:
+        raise ConfigError(
+            f"{source}: {where}.{key}: cannot be swept: it changes the compiled program "
+            "(run one study per value)"
+        )
+    if key not in _SCENARIO_KEYS or "." not in key:
+        import difflib
+
+        close = difflib.get_close_matches(key, sorted(_SCENARIO_KEYS | {INITIAL_ERROR_AXIS}), n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise ConfigError(f"{source}: {where}.{key}: not a scenario key{hint}")
+
+
+def _grid_point_error(exc: ConfigError, source: str, axis_keys: set[str]) -> ConfigError:
+    """Re-attribute a scenario validation error to the study file (and its axis)."""
+    message = str(exc).split(": ", 1)[1]
+    key = message.split(": ", 1)[0]
+    prefix = "axes." if key in axis_keys else "scenario."
+    return ConfigError(f"{source}: {prefix}{message}")
+
+
+def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
+    """Read, validate and expand a study (a file, or a mapping in the study-file form).
+
+    Every problem is a one-line ConfigError. A mapping's ``base`` is relative to the working
+    directory (or a shipped scenario); it needs a ``name`` only to write results.
+    """
+    if isinstance(study, Mapping):
+        path, source, raw = Path("<study>"), "<study>", expand_study_mapping(study)
+        raw.setdefault("name", "study")
+    else:
+        path = Path(study)
+        source = str(path)
+        raw = read_yaml(path)
+        if raw is None or not isinstance(raw, dict):
+            raise ConfigError(f"{source}: the file must hold a mapping of keys")
+    raw = dict(raw)
+    raw.pop("grid", None)  # a resolved study.yaml records its expanded grid: it loads as the study
+    raw = apply_study_overrides(raw, list(overrides), source)
+    raw.setdefault("name", path.stem)
+    config = validate_mapping(raw, source, StudyConfig)
+    for key in config.axes:
+        _check_axis_key(key, "axes", source)
+    axes = {key: parse_axis(key, spec, source) for key, spec in config.axes.items()}
+    if config.design:
+        for key in config.design.ranges:
+            _check_axis_key(key, "design.ranges", source)
+            if key in config.axes:
+                raise ConfigError(f"{source}: design.ranges.{key}: already an axis")
+        for key in config.design.log:
+            if key not in config.design.ranges:
+                raise ConfigError(f"{source}: design.log: {key} has no range")
+
+    base: dict = {}
+    if config.base is not None:
+        base_path = Path(config.base)
+        if not base_path.is_absolute():
+            base_path = (Path.cwd() if source == "<study>" else path.parent) / base_path
+            if not base_path.exists() and shipped_config(config.base).exists():
+                base_path = shipped_config(config.base)
+        if not base_path.exists():
+            raise ConfigError(f"{source}: base: no such scenario file {config.base!r}")
+        base_data = read_yaml(base_path) or {}
+        if not isinstance(base_data, dict):
+            raise ConfigError(f"{base_path}: the file must hold a mapping of keys")
+        base = expand_dotted_keys(base_data)
+        validate_mapping(base, str(base_path), Scenario)
+    for key, value in config.scenario.items():
+        base = set_dotted(base, key, value)
+    base = expand_dotted_keys(base)
+    try:
+        validate_mapping(base, source, Scenario)
+    except ConfigError as exc:
+        raise _grid_point_error(exc, source, set()) from None
+
+    dimensions = _dimensions(config, axes, source)
+    axis_keys = {k for d in dimensions for k in d.values}
+    scenarios, bounds = [], []
+    default_bounds = _magnitude_bounds(config.initial_error)
+    for index in itertools.product(*(range(d.size) for d in dimensions)):
+        data, point_bounds = base, default_bounds
+        for dim, i in zip(dimensions, index):
+            for key, values in dim.values.items():
+                if key == INITIAL_ERROR_AXIS:
+                    point_bounds = (float(values[i]), float(values[i]))
+                else:
+                    data = set_dotted(data, key, float(values[i]))
+        try:
+            scenarios.append(validate_mapping(data, source, Scenario))
+        except ConfigError as exc:
+            raise _grid_point_error(exc, source, axis_keys) from None
+        bounds.append(point_bounds)
+    return Study(
+        config=config,
+        source=source,
+        base=base,
+        dimensions=dimensions,
+        scenarios=scenarios,
+        error_bounds=np.asarray(bounds, dtype=float),
+    )
+
+
+def expand_study_mapping(study: Mapping) -> dict:
+    """A study mapping as a study file would hold it (a copy; nested values kept)."""
+    return {
+        key: (dict(value) if isinstance(value, Mapping) else value) for key, value in study.items()
+    }
+
+
+def apply_study_overrides(raw: dict, overrides: list[str], source: str) -> dict:
+    """``--set`` for studies: ``n_seeds=4`` sets a study key, ``axes.plant.m=[0.5, 0.6]`` an axis,
+    and any scenario key (``sensor.noise_std=0``) goes into the inline scenario."""
+    study_fields = set(StudyConfig.model_fields)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"{source}: --set {item}: expected key=value")
+        key, raw_value = (part.strip() for part in item.split("=", 1))
+        value = apply_overrides({}, [f"v={raw_value}"], source)["v"]
+        head, _, rest = key.partition(".")
+        if head in ("axes", "scenario") and rest:
+            raw[head] = {**(raw.get(head) or {}), rest: value}
+        elif head in study_fields and not rest:
+            raw[head] = value
+        else:
+            raw["scenario"] = {**(raw.get("scenario") or {}), key: value}
+    return raw
+
+
+def _magnitude_bounds(initial_error: InitialError | None) -> tuple[float, float]:
+    if initial_error is None:
+        return (np.nan, np.nan)
+    if isinstance(initial_error.magnitude, MagnitudeRange):
+        lo, hi = initial_error.magnitude.uniform
+        return (min(lo, hi), max(lo, hi))
+    return (initial_error.magnitude, initial_error.magnitude)
+
+
+def _dimensions(config: StudyConfig, axes: dict, source: str) -> list[Dimension]:
+    linked = {key: group for group in config.link for key in group}
+    dimensions, seen = [], set()
+    for key in axes:
+        if key in seen:
+            continue
+        group = linked.get(key, [key])
+        values = {k: axis_values(k, axes[k], config.seed) for k in group}
+        sizes = {len(v) for v in values.values()}
+        if len(sizes) != 1:
+            raise ConfigError(
+                f"{source}: link: linked axes {group} have different lengths "
+                f"{[len(v) for v in values.values()]}"
+            )
+        if 0 in sizes:
+            raise ConfigError(f"{source}: axes.{key}: empty axis")
+        dimensions.append(Dimension(name=group[0], values=values))
+        seen.update(group)
+    if config.design is not None:
+        dimensions.append(Dimension("design", design_values(config.design, config.seed)))
+    return dimensions
+
+
+def resolved_yaml(study: Study) -> str:
+    return yaml.safe_dump(study.resolved(), sort_keys=False)

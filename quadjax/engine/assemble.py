@@ -1,0 +1,137 @@
+"""Assembling a finished sweep: parts into the labelled ``results.zarr``, ``summary.csv`` and
+the kept ``trajectories.nc``."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import jax
+import numpy as np
+
+from ..analysis.success import NOISE_VARIABLE
+from ..config.study import Study, resolved_yaml
+from ..runtime import precision
+from ..simulation.closed_loop import simulate_batch
+from ..simulation.metrics import METRIC_UNITS
+from . import store
+from .kernel import outcome_names, stacked_params
+from .randomness import trajectory_setup
+
+if TYPE_CHECKING:
+    import xarray as xr
+
+# xarray, pandas and the labelling are imported when a sweep is assembled, not when it starts.
+
+
+def grid_coords(study: Study) -> dict:
+    """Coordinates of the grid dimensions: every key moving along a dimension."""
+    coords: dict = {}
+    for dim in study.dimensions:
+        for key, values in dim.values.items():
+            coords[key] = (dim.name, values)
+        if dim.name not in dim.values:
+            coords[dim.name] = (dim.name, np.arange(dim.size))
+    return coords
+
+
+def study_attrs(study: Study) -> dict:
+    from ..analysis.datasets import provenance_attrs
+
+    return {
+        "format": store.FORMAT_VERSION,
+        "study": resolved_yaml(study),
+        "study_hash": study.digest(),
+        "n_trajectories": study.n_trajectories,
+        **provenance_attrs(study.success_criterion(), precision()),
+    }
+
+
+def noise_std_by_point(study: Study) -> np.ndarray:
+    return np.asarray([s.params(array=np.asarray).noise_std for s in study.scenarios]).reshape(
+        study.shape
+    )
+
+
+def assemble(study: Study, out: Path, n_chunks: int, chunk_size: int) -> Path:
+    """Gather every part into the labelled ``results.zarr`` and ``summary.csv`` (atomically)."""
+    import xarray as xr
+
+    from ..analysis.datasets import outcome_variable
+    from ..analysis.summary import summary_table
+
+    names = outcome_names(study)
+    parts = [store.read_part(out, c, names) for c in range(n_chunks)]
+    shape = (*study.shape, study.config.n_seeds)
+    grid_dims = [d.name for d in study.dimensions]
+    variables = {
+        name: outcome_variable(
+            name,
+            np.concatenate([p[name] for p in parts])[: study.n_trajectories].reshape(shape),
+            [*grid_dims, "seed"],
+        )
+        for name in names
+    }
+    variables[NOISE_VARIABLE] = outcome_variable(
+        NOISE_VARIABLE, noise_std_by_point(study), grid_dims
+    )
+    ds = xr.Dataset(
+        variables,
+        coords={"seed": ("seed", np.arange(study.config.n_seeds)), **grid_coords(study)},
+        attrs={
+            **study_attrs(study),
+            "chunk_size": chunk_size,
+            "versions": json.dumps(store.package_versions()),
+            "git_commit": store.git_commit(),
+            "devices": json.dumps(store.device_description()),
+            "wall_time_s": store.wall_time(out),
+        },
+    )
+    path = out / "results.zarr"
+    tmp = out / f".results.zarr.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    ds.to_zarr(tmp, mode="w", zarr_format=2, consolidated=True)
+    store.replace_directory(tmp, path)
+    summary_table(ds, study).to_csv(out / ".summary.csv.tmp", index=False)
+    os.replace(out / ".summary.csv.tmp", out / "summary.csv")
+    if study.config.keep_trajectories and not (out / "trajectories.nc").exists():
+        kept_trajectories(study).to_netcdf(out / ".trajectories.nc.tmp")
+        os.replace(out / ".trajectories.nc.tmp", out / "trajectories.nc")
+    return path
+
+
+def kept_trajectories(study: Study) -> xr.Dataset:
+    """Full trajectories of seeds 0..keep_trajectories-1 at every grid point.
+
+    The same variables as a run's dataset (:func:`quadjax.run`), over the grid dimensions and
+    ``seed``; the same draws as in ``results.zarr``.
+    """
+    from ..analysis.datasets import trajectory_dataset
+
+    keep = min(study.config.keep_trajectories, study.config.n_seeds)
+    spec = study.scenarios[0].spec(save_trajectory=True)
+    setup = trajectory_setup(study)
+    params = stacked_params(study)
+    point = np.repeat(np.arange(study.n_points), keep)
+    seed = np.tile(np.arange(keep), study.n_points)
+    names = [*outcome_names(study), *(n for n in METRIC_UNITS if n not in outcome_names(study))]
+
+    def run(p, bounds, seed_index):
+        result = simulate_batch(*jax.vmap(setup)(p, bounds, seed_index), spec)
+        return result.trajectory, {name: result.metrics[name] for name in names}
+
+    point_params = jax.tree.map(lambda leaf: leaf[point], params)
+    records, outcomes = jax.device_get(jax.jit(run)(point_params, study.error_bounds[point], seed))
+    outcomes[NOISE_VARIABLE] = np.asarray(point_params.noise_std)
+    return trajectory_dataset(
+        records,
+        outcomes,
+        point_params.plant,
+        spec.rate_hz,
+        batch_dims={**{d.name: d.size for d in study.dimensions}, "seed": keep},
+        batch_coords={"seed": np.arange(keep), **grid_coords(study)},
+        attrs=study_attrs(study),
+    )

@@ -1,0 +1,93 @@
+"""Compiling the kernel: kept as a ``jax.export`` module, compiled once per device.
+
+A kept module is keyed by everything the kernel depends on, including a hash of every source
+file of quadjax, so that a warm start skips tracing and lowering and a code change never reuses
+a stale kernel.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from ..config.study import Study
+from . import store
+from .kernel import make_kernel, outcome_names, sub_batch_size
+
+PACKAGE_ROOT = Path(__file__).resolve().parent.parent
+
+
+def source_digest() -> str:
+    """Hash of every quadjax source file (all subpackages): a kept kernel is valid only for the
+    code that made it."""
+    digest = hashlib.sha256()
+    for path in sorted(PACKAGE_ROOT.rglob("*.py")):
+        digest.update(str(path.relative_to(PACKAGE_ROOT)).encode() + path.read_bytes())
+    return digest.hexdigest()
+
+
+def exported_kernel(study: Study, example_args: tuple) -> Callable:
+    """The study's kernel as a ``jax.export`` module over the flat list of input arrays.
+
+    ``program(*jax.tree.leaves(args))`` computes ``kernel(*args)``. When
+    JAX's persistent compilation cache is on (the CLI turns it on), the serialized module is
+    kept beside it, keyed by everything the kernel depends on, so that a warm start skips
+    tracing and lowering as well as compiling. Cold or warm, the same module runs.
+    """
+    leaves, treedef = jax.tree.flatten(example_args)
+    avals = [jax.ShapeDtypeStruct(np.shape(leaf), leaf.dtype) for leaf in leaves]
+    cache_dir = jax.config.jax_compilation_cache_dir
+    path = None
+    if cache_dir:
+        config = study.config
+        weights = config.initial_error.weights if config.initial_error is not None else None
+        identity = repr((
+            study.scenarios[0].spec(), outcome_names(study), weights, config.seed,
+            sub_batch_size(), jax.local_devices()[0].platform, jax.config.jax_enable_x64,
+            store.package_versions(), source_digest(), str(treedef), [str(a) for a in avals],
+        ))  # fmt: skip
+        path = Path(cache_dir) / "quadjax-kernels" / hashlib.sha256(identity.encode()).hexdigest()
+    exported = None
+    if path is not None and path.exists():
+        try:
+            exported = jax.export.deserialize(bytearray(path.read_bytes()))
+        except Exception:  # noqa: BLE001 (a damaged or foreign file is rebuilt)
+            exported = None
+    if exported is None:
+        kernel = make_kernel(study)
+        flat = jax.jit(lambda *flat_args: kernel(*jax.tree.unflatten(treedef, flat_args)))
+        exported = jax.export.export(flat)(*avals)
+        if path is not None:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                store.atomic_write_bytes(path, bytes(exported.serialize()))
+            except (OSError, ImportError):
+                pass  # an unwritable cache only costs time
+    return jax.jit(exported.call)
+
+
+def compile_per_device(jitted: Callable, example_args: tuple, devices) -> list:
+    """``jitted`` compiled for each device, for arguments shaped like ``example_args``.
+
+    Tracing and lowering are shared; XLA compiles the copies in parallel threads. Every copy is
+    the same single-device program, so a trajectory's result does not depend on its device.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from jax.sharding import SingleDeviceSharding
+
+    def lowered(device):
+        sharding = SingleDeviceSharding(device)
+        specs = jax.tree.map(
+            lambda leaf: jax.ShapeDtypeStruct(np.shape(leaf), leaf.dtype, sharding=sharding),
+            example_args,
+        )
+        return jitted.trace(*specs).lower()
+
+    lowerings = [lowered(device) for device in devices]
+    with ThreadPoolExecutor(len(lowerings)) as pool:
+        return list(pool.map(lambda lowering: lowering.compile(), lowerings))

@@ -1,0 +1,251 @@
+r"""Dynamic sliding-mode controller (paper section 4, eqs. 9-24, corrected per ERRATA b, e, f).
+
+The thrust passes through a double integrator (eq. 9, $\ddot u_1 = \bar u_1$), so that the
+position $\xi$ has relative degree 4 in $(\bar u_1, \ddot\theta, \ddot\phi)$ and yaw relative
+degree 2 in $\ddot\psi$. The controller's internal state is $(u_1, \dot u_1)$.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ..settings import setting
+from .linalg import dot
+from .plant import Attitude, QuadrotorParams, thrust_direction, times_e3
+
+
+class ControllerGains(eqx.Module):
+    """Gains of the dynamic sliding-mode controller (eqs. 13-14 and 21-24).
+
+    The surface coefficients are set in a scenario either directly (``lambda_xi``,
+    ``lambda_psi``) or as the poles of the sliding dynamics (``poles_xi``, ``pole_psi``), see
+    :mod:`quadjax.config.scenario`.
+    """
+
+    k_xi: Float[Array, ""] = setting(10.0, "switching gain of the position surfaces (eq. 21)", gt=0)
+    k_psi: Float[Array, ""] = setting(10.0, "switching gain of the yaw surface (eq. 22)", gt=0)
+    # (lambda1, lambda2, lambda3): p^3 + l3 p^2 + l2 p + l1 Hurwitz; lambda4 > 0.
+    lambda_xi: Float[Array, "3"]
+    lambda_psi: Float[Array, ""]
+    k0: Float[Array, ""] = setting(
+        10.0, "slope of tanh(k0 s), inverse boundary layer of sat(k0 s)", gt=0
+    )
+
+
+def lambdas_from_poles(poles_xi: Float[Array, "3"], pole_psi: Float[Array, ""]):
+    r"""Surface coefficients from the (real, negative) poles of the sliding dynamics.
+
+    $p^3 + \lambda_3 p^2 + \lambda_2 p + \lambda_1 = \prod_i (p - p_i)$ and
+    $p + \lambda_4 = p - p_\psi$; the paper's $(p+2)^3$, $(p+2)$ give (8, 12, 6) and 2.
+    """
+    p1, p2, p3 = poles_xi
+    lambda_xi = jnp.stack([-p1 * p2 * p3, p1 * p2 + p1 * p3 + p2 * p3, -(p1 + p2 + p3)])
+    return lambda_xi, -pole_psi
+
+
+def is_hurwitz_cubic(lambda_xi) -> bool:
+    r"""Routh-Hurwitz test of $p^3 + \lambda_3 p^2 + \lambda_2 p + \lambda_1$: all $\lambda_i > 0$ and $\lambda_3\lambda_2 > \lambda_1$."""
+    l1, l2, l3 = (float(v) for v in lambda_xi)
+    return l1 > 0 and l2 > 0 and l3 > 0 and l3 * l2 > l1
+
+
+class AbstractSwitching(eqx.Module):
+    r"""A switching law $\mathrm{sw}(\sigma)$ of eqs. (21)-(22); ``controller.switching`` names it.
+
+    A subclass with a ``name`` is registered in :data:`SWITCHING_LAWS` and becomes a valid
+    value of ``controller.switching``.
+    """
+
+    name: ClassVar[str]
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "name" in cls.__dict__:
+            SWITCHING_LAWS[cls.name] = cls
+
+    @abc.abstractmethod
+    def __call__(self, sigma, k0): ...
+
+
+SWITCHING_LAWS: dict[str, type[AbstractSwitching]] = {}
+
+
+class Sign(AbstractSwitching):
+    r"""$\mathrm{sign}(\sigma)$: the discontinuous law of eqs. (21)-(22)."""
+
+    name = "sign"
+
+    def __call__(self, sigma, k0):
+        return jnp.sign(sigma)
+
+
+class Tanh(AbstractSwitching):
+    r"""$\tanh(k_0\sigma)$, the smooth law the paper recommends against chattering."""
+
+    name = "tanh"
+
+    def __call__(self, sigma, k0):
+        return jnp.tanh(k0 * sigma)
+
+
+class Saturation(AbstractSwitching):
+    r"""$\mathrm{sat}(k_0\sigma) = \min(1, \max(-1, k_0\sigma))$: boundary layer $1/k_0$."""
+
+    name = "sat"
+
+    def __call__(self, sigma, k0):
+        return jnp.clip(k0 * sigma, -1.0, 1.0)
+
+
+def switching_function(sigma, k0, kind: str):
+    r"""$\mathrm{sw}(\sigma)$ of the law named ``kind`` (a key of :data:`SWITCHING_LAWS`)."""
+    try:
+        law = SWITCHING_LAWS[kind]
+    except KeyError:
+        raise ValueError(f"unknown switching function {kind!r}") from None
+    return law()(sigma, k0)
+
+
+def thrust_direction_partials(att: Attitude):
+    r"""$\partial w/\partial\theta$ and $\partial w/\partial\phi$ of $w = (s_\theta, -c_\theta s_\phi, c_\theta c_\phi)$."""
+    sf, cf, st, ct = att
+    w_theta = jnp.stack([ct, st * sf, -st * cf])
+    w_phi = jnp.stack([jnp.zeros_like(sf), -ct * cf, -ct * sf])
+    return w_theta, w_phi
+
+
+def position_jerk(X: Float[Array, "12"], att: Attitude, u1, u1_dot, model: QuadrotorParams):
+    r"""$\xi^{(3)} = \dot w\,u_1/m + w\,\dot u_1/m$, eq. (11), with $\dot w = w_\theta\dot\theta + w_\phi\dot\phi$.
+
+    ``att`` holds the sines and cosines of the angles in ``X`` (see :class:`~quadjax.plant.Attitude`).
+    """
+    phi_dot, theta_dot = X[9], X[10]
+    w_theta, w_phi = thrust_direction_partials(att)
+    w_dot = w_theta * theta_dot + w_phi * phi_dot
+    return (w_dot * u1 + thrust_direction(att) * u1_dot) / model.m
+
+
+def snap_coefficients(X: Float[Array, "12"], att: Attitude, u1, model: QuadrotorParams):
+    r"""$\beta(X, u_1)$, $\alpha_1(X)$, $\alpha_2(X)$ of eq. (12), corrected (errata b, c).
+
+    $\xi^{(4)} = \beta\,[\bar u_1, \ddot\theta, \ddot\phi]^T + \alpha_1 u_1 + \alpha_2 \dot u_1$ with
+    $\beta = \tfrac1m [w, u_1 w_\theta, u_1 w_\phi]$ (the printed matrix, whose columns 2 and 3
+    multiply $\ddot\theta$ and $\ddot\phi$, not $\bar u_2 = \ddot\phi$, $\bar u_3 = \ddot\theta$),
+    $\alpha_2 = \tfrac2m \dot w$ and $\alpha_1 = \tfrac1m \ddot w|_{\ddot\eta = 0}$.
+    """
+    phi_dot, theta_dot = X[9], X[10]
+    sf, cf, st, ct = att
+    w = thrust_direction(att)
+    w_theta, w_phi = thrust_direction_partials(att)
+    beta = jnp.stack([w, u1 * w_theta, u1 * w_phi], axis=1) / model.m
+    w_dot = w_theta * theta_dot + w_phi * phi_dot
+    alpha2 = 2.0 * w_dot / model.m
+    zero = jnp.zeros_like(sf)
+    w_tt = jnp.stack([-st, ct * sf, -ct * cf])
+    w_tp = jnp.stack([zero, st * cf, st * sf])
+    w_pp = jnp.stack([zero, ct * sf, -ct * cf])
+    alpha1 = (w_tt * theta_dot**2 + 2.0 * w_tp * theta_dot * phi_dot + w_pp * phi_dot**2) / model.m
+    return beta, alpha1, alpha2
+
+
+def solve_snap_equation(att: Attitude, u1, rhs: Float[Array, "3"], model: QuadrotorParams):
+    r"""$[\bar u_1, \ddot\theta_c, \ddot\phi_c] = \beta^{-1}(X, u_1)\,r$ in closed form.
+
+    The columns $w$, $w_\theta$, $w_\phi$ of $m\beta$ are orthogonal with norms 1, 1 and
+    $c_\theta$, hence $\det\beta = -u_1^2 c_\theta / m^3$ and
+    $\beta^{-1} r = m\,(w\cdot r,\; w_\theta\cdot r / u_1,\; w_\phi\cdot r / (u_1 c_\theta^2))$.
+    """
+    w = thrust_direction(att)
+    w_theta, w_phi = thrust_direction_partials(att)
+    return model.m * jnp.stack(
+        [dot(w, rhs), dot(w_theta, rhs) / u1, dot(w_phi, rhs) / (u1 * att.c_theta**2)]
+    )
+
+
+def tracking_errors(
+    X: Float[Array, "12"], att: Attitude, u1, u1_dot, xi_ref, psi_ref, model: QuadrotorParams
+):
+    r"""Position errors $(\varepsilon, \dot\varepsilon, \ddot\varepsilon, \dddot\varepsilon)$ (4, 3) and yaw $(\varepsilon_\psi, \dot\varepsilon_\psi)$.
+
+    ``xi_ref`` holds $\xi_d$ and its derivatives up to order 4 (shape 5 x 3), ``psi_ref`` holds
+    $\psi_d, \dot\psi_d, \ddot\psi_d$. Uses $\ddot\xi = (u_1/m) w - g e_3$ and eq. (11).
+    """
+    accel = thrust_direction(att) * u1 / model.m - times_e3(model.g)
+    xi_derivs = jnp.stack([X[0:3], X[3:6], accel, position_jerk(X, att, u1, u1_dot, model)])
+    eps_xi = xi_derivs - xi_ref[:4]
+    eps_psi = jnp.stack([X[8], X[11]]) - psi_ref[:2]
+    return eps_xi, eps_psi
+
+
+def sliding_surfaces(eps_xi, eps_psi, gains: ControllerGains) -> Float[Array, "4"]:
+    r"""$\sigma = (\sigma_x, \sigma_y, \sigma_z, \sigma_\psi)$, eqs. (13)-(14), corrected (erratum e).
+
+    $\sigma_\xi = \dddot\varepsilon_\xi + \lambda_3\ddot\varepsilon_\xi + \lambda_2\dot\varepsilon_\xi
+    + \lambda_1\varepsilon_\xi$ (the printed form has relative degree 2, not 3), and
+    $\sigma_\psi = \dot\varepsilon_\psi + \lambda_4\varepsilon_\psi$.
+    """
+    l1, l2, l3 = gains.lambda_xi
+    sigma_xi = eps_xi[3] + l3 * eps_xi[2] + l2 * eps_xi[1] + l1 * eps_xi[0]
+    sigma_psi = eps_psi[1] + gains.lambda_psi * eps_psi[0]
+    return jnp.concatenate([sigma_xi, sigma_psi[None]])
+
+
+class ControlOutput(eqx.Module):
+    u: Float[Array, "4"]  # applied inputs (T, tau_phi, tau_theta, tau_psi)
+    u1_ddot: Float[Array, ""]  # thrust second derivative, drives the dynamic extension (eq. 9)
+    sigma: Float[Array, "4"]  # sliding surfaces (x, y, z, psi)
+
+
+def sliding_mode_control(
+    X: Float[Array, "12"],
+    att: Attitude,
+    thrust: Float[Array, "2"],
+    xi_ref: Float[Array, "5 3"],
+    psi_ref: Float[Array, "3"],
+    gains: ControllerGains,
+    model: QuadrotorParams,
+    switching: str,
+) -> ControlOutput:
+    r"""Control law, eqs. (23)-(24) with (9)-(10), corrected (erratum f).
+
+    $$[\bar u_1, \ddot\theta_c, \ddot\phi_c] = \beta^{-1}\big[\xi_d^{(4)} - \alpha_1 u_1 - \alpha_2\dot u_1
+      - \lambda_3\dddot\varepsilon_\xi - \lambda_2\ddot\varepsilon_\xi - \lambda_1\dot\varepsilon_\xi
+      - k_\xi\,\mathrm{sw}(\sigma_\xi)\big],$$
+    $u_3 = (\ddot\theta_c - a_2\dot\phi\dot\psi)/b_2$, $u_2 = (\ddot\phi_c - a_1\dot\theta\dot\psi)/b_1$,
+    $u_4 = (\ddot\psi_d - \lambda_4\dot\varepsilon_\psi - k_\psi\,\mathrm{sw}(\sigma_\psi)
+      - a_3\dot\theta\dot\phi)/b_3$; the printed law uses $\xi$'s derivatives where the errors'
+    belong. With true states and model = plant this gives $\dot\sigma = -k\,\mathrm{sw}(\sigma)$.
+
+    ``thrust`` is the controller state $(u_1, \dot u_1)$; ``X`` the state it acts on (the
+    estimate under output feedback) and ``att`` the sines and cosines of its angles.
+    """
+    u1, u1_dot = thrust
+    eps_xi, eps_psi = tracking_errors(X, att, u1, u1_dot, xi_ref, psi_ref, model)
+    sigma = sliding_surfaces(eps_xi, eps_psi, gains)
+    sw = switching_function(sigma, gains.k0, switching)
+    l1, l2, l3 = gains.lambda_xi
+    _, alpha1, alpha2 = snap_coefficients(X, att, u1, model)
+    snap_command = (
+        xi_ref[4] - l3 * eps_xi[3] - l2 * eps_xi[2] - l1 * eps_xi[1] - gains.k_xi * sw[:3]
+    )
+    u1_ddot, theta_ddot_c, phi_ddot_c = solve_snap_equation(
+        att, u1, snap_command - alpha1 * u1 - alpha2 * u1_dot, model
+    )
+    psi_ddot_c = psi_ref[2] - gains.lambda_psi * eps_psi[1] - gains.k_psi * sw[3]
+    phi_dot, theta_dot, psi_dot = X[9], X[10], X[11]
+    a1, a2, a3 = model.a_coeffs
+    b1, b2, b3 = model.b_coeffs
+    u = jnp.stack(
+        [
+            u1,
+            (phi_ddot_c - a1 * theta_dot * psi_dot) / b1,
+            (theta_ddot_c - a2 * phi_dot * psi_dot) / b2,
+            (psi_ddot_c - a3 * theta_dot * phi_dot) / b3,
+        ]
+    )
+    return ControlOutput(u=u, u1_ddot=u1_ddot, sigma=sigma)

@@ -1,0 +1,454 @@
+r"""The observer-based closed loop (paper section 5, eq. 25) as one compiled solve.
+
+Time is cut at the sensor samples $t_k = k/f_s$. Over each sample period the measurement noise
+$n_k$ is held, and the plant, the observer with its Riccati gain and the controller's dynamic
+extension are integrated together with fixed steps ``dt`` that divide the period (the whole
+batch at once, by :func:`quadjax.simulation.solvers.fixed_step_solve`), or adaptively within the period
+(diffrax's ``diffeqsolve``, each trajectory choosing its steps). The noise never changes inside
+a solver step, so results do not depend on the step. At each sample the loop records what it needs (metrics, optionally the
+trajectory) and checks for divergence: a diverged trajectory is frozen at its last good state,
+flagged with its reason and time, and never produces a NaN that reaches another trajectory.
+
+Everything numeric (gains, parameters, initial conditions, noise key) is a traced argument;
+only the discrete choices in :class:`SimSpec` are static, so a study compiles once.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from typing import ClassVar, Literal
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
+
+from ..model.controller import SWITCHING_LAWS, ControllerGains, sliding_mode_control
+from ..model.observer import OBSERVERS, AbstractObserver, ObserverGains, ObserverState
+from ..model.plant import (
+    OUTPUT_INDICES,
+    Disturbance,
+    QuadrotorParams,
+    attitude_of,
+    plant_vector_field,
+)
+from ..model.reference import REFERENCES, ReferenceParams, reference_derivatives
+from ..settings import setting
+from . import metrics as metrics_lib
+from .divergence import divergence_reason, thrust_floor
+from .solvers import SOLVERS, fixed_step_solve
+
+
+class AbstractFeedback(eqx.Module):
+    """What the controller acts on; ``controller.feedback`` names it.
+
+    A subclass with a ``name`` is registered in :data:`FEEDBACKS`.
+    """
+
+    name: ClassVar[str]
+    uses_estimate: ClassVar[bool]  # whether the observer's domain matters for divergence
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "name" in cls.__dict__:
+            FEEDBACKS[cls.name] = cls
+
+    @abc.abstractmethod
+    def controller_input(self, state: ClosedLoopState, observer: AbstractObserver):
+        """The state the controller acts on, with the sines and cosines of its attitude."""
+
+
+FEEDBACKS: dict[str, type[AbstractFeedback]] = {}
+
+
+class OutputFeedback(AbstractFeedback):
+    """The paper's output feedback: the controller acts on the observer's estimate."""
+
+    name = "output"
+    uses_estimate = True
+
+    def controller_input(self, state, observer):
+        return observer.estimate(state.observer)
+
+
+class StateFeedback(AbstractFeedback):
+    """The controller acts on the true state (a reference for the separation principle)."""
+
+    name = "state"
+    uses_estimate = False
+
+    def controller_input(self, state, observer):
+        return state.X, attitude_of(state.X)
+
+
+def _choice(registry: dict) -> type:
+    return Literal[tuple(registry)]  # type: ignore[valid-type]
+
+
+@dataclass(frozen=True)
+class SimSpec:
+    """Static settings of a simulation: changing any of them recompiles.
+
+    Built by :meth:`quadjax.Scenario.spec`; each field's scenario key, default and meaning are
+    declared here. Discrete choices are names in their registries (:data:`SOLVERS`,
+    :data:`~quadjax.model.controller.SWITCHING_LAWS`, :data:`FEEDBACKS`,
+    :data:`~quadjax.model.reference.REFERENCES`, :data:`~quadjax.model.observer.OBSERVERS`).
+    """
+
+    t_final: float = setting(10.0, "horizon (s)", section="sim", gt=0)
+    # RK4 at 2.5 ms: final-position error under 1e-3 m (results/benchmark/benchmark.md)
+    dt: float = setting(0.0025, "step, must divide the sensor period (s)", section="sim", gt=0)
+    rate_hz: float = setting(100.0, "sensor sample rate (Hz)", section="sensor", gt=0)
+    solver: str = setting("rk4", "Runge-Kutta method", section="sim", yaml_type=_choice(SOLVERS))
+    rtol: float | None = setting(
+        None, "relative tolerance, with atol: adaptive steps in each sensor period", section="sim",
+        yaml_type=float | None, gt=0,
+    )  # fmt: skip
+    atol: float | None = setting(
+        None, "absolute tolerance, with rtol", section="sim", yaml_type=float | None, gt=0
+    )
+    switching: str = setting(
+        "tanh", "switching law sw(sigma)", section="controller", yaml_type=_choice(SWITCHING_LAWS)
+    )
+    feedback: str = setting(
+        "output", "output: the controller uses the estimates (the paper); state: true states",
+        section="controller", yaml_type=_choice(FEEDBACKS),
+    )  # fmt: skip
+    reference: str = setting(
+        "setpoint", "desired trajectory", section="reference", key="kind",
+        yaml_type=_choice(REFERENCES),
+    )  # fmt: skip
+    observer: str = setting(
+        "riccati", "state observer", section="observer", key="kind", yaml_type=_choice(OBSERVERS)
+    )
+    sample_and_hold: bool = setting(
+        False, "true: the observer sees Y(t_k) + n_k held; false: Y(t) + n_k",
+        section="sensor", yaml_type=bool,
+    )  # fmt: skip
+    save_trajectory: bool = False  # keep one record per sensor sample (not a scenario key)
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.t_final * self.rate_hz)) + 1
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.period / self.dt))
+
+    @property
+    def observer_kind(self) -> AbstractObserver:
+        return OBSERVERS[self.observer]()
+
+    @property
+    def feedback_law(self) -> AbstractFeedback:
+        return FEEDBACKS[self.feedback]()
+
+
+class ClosedLoopParams(eqx.Module):
+    """Every numeric input of one closed-loop simulation (a PyTree: vmap and grad over it).
+
+    Built by :meth:`quadjax.Scenario.params`.
+    """
+
+    plant: QuadrotorParams  # the true vehicle
+    model: QuadrotorParams  # what the observer and controller believe
+    disturbance: Disturbance  # acts on the true vehicle only
+    observer: ObserverGains
+    controller: ControllerGains
+    reference: ReferenceParams
+    noise_std: Float[Array, ""] = setting(
+        0.2, "std of the Gaussian noise on x, y, z (m) and psi (rad), held between samples",
+        section="sensor", ge=0,
+    )  # fmt: skip
+    X0: Float[Array, "12"] = setting(
+        [0.0] * 12, "true initial state, order x y z vx vy vz phi theta psi phi_dot theta_dot psi_dot",
+        section="initial", yaml_type=list[float], min_length=12, max_length=12,
+    )  # fmt: skip
+    X_hat0: Float[Array, "12"] = setting(
+        [0.2, 0.2, 0.2, 0.2, 0.2, 0.2, 0.1, 0.1, 0.4, 0.2, 0.2, 0.5], "initial estimate",
+        section="initial", yaml_type=list[float], min_length=12, max_length=12,
+    )  # fmt: skip
+    metrics: metrics_lib.MetricSettings
+
+
+class ClosedLoopState(eqx.Module):
+    X: Float[Array, "12"]  # true plant state
+    observer: ObserverState  # the observer's state (a PyTree of its own kind)
+    thrust: Float[Array, "2"]  # dynamic extension (u1, u1_dot), eq. (9)
+
+
+def initial_state(params: ClosedLoopParams, spec: SimSpec) -> ClosedLoopState:
+    """$X(0)$, the observer's initial state for $\\hat X_0$ (for the paper's:
+    $\\hat{\\mathcal Z}(0) = \\Phi(\\hat X_0)$, $P(0) = S_0^{-1} I$), and
+    $(u_1, \\dot u_1)(0) = (m g, 0)$ (the model's hover)."""
+    model = params.model
+    return ClosedLoopState(
+        X=params.X0,
+        observer=spec.observer_kind.initial_state(params.X_hat0, params.observer),
+        thrust=jnp.stack([model.m * model.g, jnp.zeros_like(model.m)]),
+    )
+
+
+def control(t, state: ClosedLoopState, params: ClosedLoopParams, spec: SimSpec):
+    """Reference at t and the controller's output for the current state."""
+    xi_ref, psi_ref = reference_derivatives(t, params.reference, spec.reference)
+    # Divisions by u1 are kept finite; a thrust under the floor is flagged at the next sample.
+    thrust = state.thrust.at[0].set(jnp.maximum(state.thrust[0], thrust_floor(params)))
+    out = sliding_mode_control(
+        *spec.feedback_law.controller_input(state, spec.observer_kind),
+        thrust,
+        xi_ref,
+        psi_ref,
+        params.controller,
+        params.model,
+        spec.switching,
+    )
+    return out, xi_ref, psi_ref
+
+
+def closed_loop_vector_field(t, state: ClosedLoopState, args) -> ClosedLoopState:
+    r"""The augmented system of eq. (25) plus the dynamic extension (9), with a held measurement.
+
+    ``args = (params, held_output, noise, spec)``; the observer sees
+    $Y(t) + n_k$ (or the held $Y(t_k) + n_k$ with ``sample_and_hold``).
+    """
+    params, held_output, noise, spec = args
+    out, _, _ = control(t, state, params, spec)
+    y = held_output if spec.sample_and_hold else state.X[jnp.array(OUTPUT_INDICES)] + noise
+    return ClosedLoopState(
+        X=plant_vector_field(state.X, out.u, params.plant, params.disturbance),
+        observer=spec.observer_kind.vector_field(
+            state.observer, out.u, y, params.observer, params.model
+        ),
+        thrust=jnp.stack([state.thrust[1], out.u1_ddot]),
+    )
+
+
+def lanes(fn):
+    """``fn`` of one trajectory, applied to a batch held in the last axis of every array.
+
+    The whole loop keeps the batch in the last (contiguous) axis, so that each scalar of the
+    model is one contiguous vector and XLA's loops over it vectorise. The vector field, where
+    the time goes, is called on the batch directly (the model's functions broadcast over
+    trailing axes); ``vmap`` there would move the batch to the front of every stacked vector
+    and fill the loop with transposes (docs/performance.md).
+    """
+    return jax.vmap(fn, in_axes=-1, out_axes=-1)
+
+
+def _integrate_period(state, t0, params, held_output, noise, spec: SimSpec):
+    """Integrate a batch (in the last axis) over one sample period; returns (state, solver_ok).
+
+    The period is integrated in its own time tau = t - t0 in [0, period], so that the step grid
+    is the same exact ``substeps`` steps in every period.
+    """
+    choice = SOLVERS[spec.solver]
+
+    def field(tau, y, args):
+        return closed_loop_vector_field(t0 + tau, y, (*args, spec))
+
+    args = (params, held_output, noise)
+    if spec.rtol is None:
+        # Fixed steps: one solve of the whole batch, the model's functions taking the batch as
+        # their trailing axis (see the package docstring); that convention broadcasts a batch
+        # of scalars against a batch of vectors, whatever the caller's rank-promotion setting.
+        with jax.numpy_rank_promotion("allow"):
+            final = fixed_step_solve(
+                choice.fixed_step_solver(), field, state, args, spec.period, spec.substeps
+            )
+        return final, jnp.ones(held_output.shape[-1:], bool)
+    if choice.adaptive is None:
+        raise ValueError(f"solver {spec.solver!r} has no error estimate for adaptive steps")
+
+    def solve_one(y0, args_one):  # each trajectory chooses its own steps
+        solution = diffrax.diffeqsolve(
+            diffrax.ODETerm(field),
+            choice.adaptive(),
+            t0=0.0,
+            t1=spec.period,
+            dt0=spec.period / spec.substeps,
+            y0=y0,
+            args=args_one,
+            saveat=diffrax.SaveAt(t1=True),
+            stepsize_controller=diffrax.PIDController(rtol=spec.rtol, atol=spec.atol),
+            max_steps=4096,
+            throw=False,
+        )
+        final = jax.tree.map(lambda leaf: leaf[-1], solution.ys)
+        return final, solution.result == diffrax.RESULTS.successful
+
+    return lanes(solve_one)(state, args)
+
+
+class SimulationResult(eqx.Module):
+    metrics: dict[str, Array]  # metrics, survival metrics and divergence flags, per trajectory
+    final_state: ClosedLoopState  # state at t_final (the last good state if diverged)
+    trajectory: dict[str, Array] | None  # per-sample records when spec.save_trajectory
+
+
+class LoopCarry(eqx.Module):
+    """What the loop over sensor samples carries for one trajectory."""
+
+    state: ClosedLoopState  # integrated state (frozen at its last value once diverged)
+    alive: Bool[Array, ""]  # not diverged yet
+    reason: Int[Array, ""]  # index into DIVERGENCE_REASONS (0 while alive)
+    divergence_time: Float[Array, ""]  # NaN while alive
+    solver_ok: Bool[Array, ""]  # the last period's solve succeeded
+    metrics: metrics_lib.MetricAccumulator
+
+
+def _sample_step(carry: LoopCarry, t, noise_k, params: ClosedLoopParams, state0, spec: SimSpec):
+    """At t_k for one trajectory: check, measure and record; return the state to integrate from."""
+    state = carry.state
+    held_output = state.X[jnp.array(OUTPUT_INDICES)] + noise_k
+    new_reason = divergence_reason(state, carry.solver_ok, params, spec)
+    just_diverged = carry.alive & (new_reason > 0)
+    alive = carry.alive & ~just_diverged
+    # A diverged trajectory continues from its initial state, masked out, so that no NaN
+    # or inf enters the computation (nor its gradient).
+    safe_state = jax.tree.map(lambda a, b: jnp.where(alive, a, b), state, state0)
+    out, xi_ref, psi_ref = control(t, safe_state, params, spec)
+    X_hat = spec.observer_kind.estimate(safe_state.observer)[0]
+    sample = metrics_lib.Sample(
+        t=t, X=safe_state.X, X_hat=X_hat, u=out.u,
+        xi_ref=xi_ref[0], psi_ref=psi_ref[0], hover_thrust=params.model.m * params.model.g,
+    )  # fmt: skip
+    new_acc = metrics_lib.update(carry.metrics, sample, params.metrics, spec.period)
+    carry = LoopCarry(
+        state=state,
+        alive=alive,
+        reason=jnp.where(just_diverged, new_reason, carry.reason),
+        divergence_time=jnp.where(just_diverged, t, carry.divergence_time),
+        solver_ok=carry.solver_ok,
+        metrics=jax.tree.map(lambda a, b: jnp.where(alive, a, b), new_acc, carry.metrics),
+    )
+    record = None
+    if spec.save_trajectory:
+        nan = jnp.asarray(jnp.nan, X_hat.dtype)
+        record = jax.tree.map(
+            lambda v: jnp.where(alive, v, nan),
+            {
+                "X": safe_state.X,
+                "X_hat": X_hat,
+                "u": out.u,
+                "sigma": out.sigma,
+                "y_meas": held_output,
+                "reference": jnp.concatenate([xi_ref[0], psi_ref[:1]]),
+                "observer": safe_state.observer,  # the observer's own state (a PyTree)
+            },
+        )
+    return carry, safe_state, held_output, record
+
+
+def sensor_noise(key: PRNGKeyArray, std, n_samples: int, dtype) -> Float[Array, "n 4"]:
+    """Measurement noise $n_k$ on (x, y, z, psi) at every sample: ``std`` times standard normals.
+
+    The normals are drawn in 32 bits and then converted, so that 32- and 64-bit runs see the
+    same noise samples.
+    """
+    return std * jax.random.normal(key, (n_samples, 4), jnp.float32).astype(dtype)
+
+
+def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) -> SimulationResult:
+    """Run a batch of closed-loop trajectories.
+
+    **Arguments:**
+
+    - ``params``: a :class:`ClosedLoopParams` whose every leaf has a leading batch axis
+      (:meth:`quadjax.Scenario.params` gives one trajectory's; stack or broadcast them).
+    - ``keys``: one noise key per trajectory (``jax.random.split``), shape ``(batch,)``.
+    - ``spec``: the static :class:`SimSpec` (hashable; jit with it static).
+
+    **Returns:**
+
+    A :class:`SimulationResult` whose ``metrics`` maps each metric name, ``diverged``,
+    ``divergence_reason`` (an index into ``DIVERGENCE_REASONS``) and ``divergence_time`` to a
+    ``(batch,)`` array; ``trajectory`` holds ``(batch, sample, ...)`` records when
+    ``spec.save_trajectory``.
+
+    Pure. Each trajectory's result depends only on its own parameters and key, and is
+    bit-reproducible for a given batch size. Across batch sizes it agrees to rounding: XLA compiles vector loops whose fused multiply-adds depend on the batch
+    shape and on a trajectory's place in it.
+    """
+    dtype = params.X0.dtype
+    period = spec.period
+    noise = jax.vmap(lambda key, std: sensor_noise(key, std, spec.n_samples, dtype))(
+        keys, params.noise_std
+    )
+    params = jax.tree.map(lambda leaf: jnp.moveaxis(leaf, 0, -1), params)
+    noise = jnp.moveaxis(noise, 0, -1)  # (sample, output, batch)
+
+    def batch_first(tree):
+        return jax.tree.map(lambda leaf: jnp.moveaxis(leaf, -1, 0), tree)
+
+    state0 = lanes(lambda p: initial_state(p, spec))(params)
+
+    def initial_carry(state0_one):
+        return LoopCarry(
+            state=state0_one,
+            alive=jnp.asarray(True),
+            reason=jnp.asarray(0),
+            divergence_time=jnp.asarray(jnp.nan, dtype),
+            solver_ok=jnp.asarray(True),
+            metrics=metrics_lib.init(dtype),
+        )
+
+    def at_sample(carry, t, noise_k):
+        return lanes(lambda c, n, p, s0: _sample_step(c, t, n, p, s0, spec))(
+            carry, noise_k, params, state0
+        )
+
+    def interval(carry, inputs):
+        k, noise_k = inputs
+        carry, safe_state, held_output, record = at_sample(carry, k * period, noise_k)
+        next_state, ok = _integrate_period(
+            safe_state, k * period, params, held_output, noise_k, spec
+        )
+        state = jax.tree.map(lambda a, b: jnp.where(carry.alive, a, b), next_state, carry.state)
+        return eqx.tree_at(lambda c: (c.state, c.solver_ok), carry, (state, ok)), record
+
+    carry = lanes(initial_carry)(state0)
+    last = spec.n_samples - 1
+    # Reverse mode keeps one carry per sample period and recomputes the period's steps, so
+    # gradients through a long horizon need little memory (CSE is harmless inside a scan).
+    interval = jax.checkpoint(interval, prevent_cse=False)
+    carry, records = jax.lax.scan(interval, carry, (jnp.arange(last, dtype=dtype), noise[:last]))
+    carry, _, _, last_record = at_sample(carry, jnp.asarray(last, dtype) * period, noise[last])
+    if spec.save_trajectory:
+        records = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last_record)
+        records = batch_first(records)
+
+    def outcome(c: LoopCarry, p: ClosedLoopParams):
+        values = metrics_lib.finalize(
+            c.metrics, ~c.alive, c.divergence_time, spec.t_final, p.metrics, period
+        )
+        values["diverged"] = ~c.alive
+        values["divergence_reason"] = c.reason
+        values["divergence_time"] = jnp.where(c.alive, jnp.nan, c.divergence_time)
+        return values
+
+    values = lanes(outcome)(carry, params)
+    return SimulationResult(batch_first(values), batch_first(carry.state), records)
+
+
+def simulate(params: ClosedLoopParams, key: PRNGKeyArray, spec: SimSpec) -> SimulationResult:
+    """Run one closed-loop trajectory (a batch of one of :func:`simulate_batch`).
+
+    **Arguments:** ``params`` of one trajectory (no batch axis), its noise ``key``, the static
+    ``spec``. **Returns:** a :class:`SimulationResult` of scalars (and ``(sample, ...)`` records).
+
+    Pure; jit with ``spec`` static. For many trajectories call :func:`simulate_batch`, which
+    vectorises far better than ``jax.vmap`` of this function.
+    """
+    batched = simulate_batch(jax.tree.map(lambda leaf: leaf[None], params), key[None], spec)
+    return jax.tree.map(lambda leaf: leaf[0], batched)
+
+
+simulate_jit = jax.jit(simulate, static_argnames="spec")
+simulate_batch_jit = jax.jit(simulate_batch, static_argnames="spec")

@@ -1,0 +1,128 @@
+"""Run the shipped studies end to end: sweep, figures with their CSVs, Theorem 1, report.
+
+    python studies/run_studies.py [NAME ...] [--out results]
+
+Each study of ``configs/`` named below goes to ``OUT/<name>/`` (resumed if already there). The
+high-gain trade-off study (``theta_noise``) also gets the best Theta per noise level, its
+interval and the fitted slope against the noise, in ``OUT/theta_noise/best_theta.csv`` and
+``best_theta.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import quadjax
+
+ROOT = Path(__file__).resolve().parent.parent
+STUDIES = {
+    # name: (plot options, evaluate Theorem 1)
+    "separation_region": ({"x": "observer.theta", "y": "initial_error.magnitude"}, True),
+    "theta_noise": (
+        {"x": "observer.theta", "y": "sensor.noise_std", "metric": "estimation_rms_position"},
+        True,
+    ),
+    "gains_k_poles": ({"x": "controller.k_xi", "y": "controller.poles_xi"}, False),
+    "robustness_mismatch": ({"x": "plant.m", "y": "disturbance.force_x"}, False),
+}
+
+
+def best_theta(results, confidence: float = 0.95):
+    """Per noise level: the Theta of highest success rate (ties: lowest median position
+    estimation error), its Clopper-Pearson interval, the Thetas whose intervals overlap it, and
+    the Theta of lowest median position estimation error."""
+    import pandas as pd
+
+    from quadjax.analysis.cells import cell_table
+
+    table = cell_table(results, ["observer.theta", "sensor.noise_std"], metric="estimation_rms_position",
+                       confidence=confidence)  # fmt: skip
+    cells = table.cells
+    theta = cells["observer.theta"].values
+    rows = []
+    for j, noise in enumerate(cells["sensor.noise_std"].values):
+        rate = cells["success_rate"].values[:, j]
+        error = cells["estimation_rms_position_q50"].values[:, j]
+        order = np.lexsort((np.nan_to_num(error, nan=np.inf), -rate))
+        best = order[0]
+        low, high = cells["ci_low"].values[:, j], cells["ci_high"].values[:, j]
+        overlapping = theta[high >= low[best]]
+        rows.append({
+            "sensor.noise_std": noise,
+            "best_theta": theta[best],
+            "success_rate": rate[best],
+            "ci_low": low[best],
+            "ci_high": high[best],
+            "theta_range_low": overlapping.min(),
+            "theta_range_high": overlapping.max(),
+            "theta_min_estimation_error": theta[np.nanargmin(error)] if np.isfinite(error).any() else np.nan,
+            "paper_theta_2_success_rate": float(rate[np.argmin(np.abs(theta - 2.0))]) if np.any(np.isclose(theta, 2.0)) else np.nan,
+        })  # fmt: skip
+    frame = pd.DataFrame(rows)
+    fit = frame.dropna(subset=["theta_min_estimation_error"])
+    slope = float(
+        np.polyfit(np.log(fit["sensor.noise_std"]), np.log(fit["theta_min_estimation_error"]), 1)[0]
+    )
+    return frame, slope
+
+
+def best_theta_figure(frame, slope, path):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(7, 4.5), layout="constrained")
+    axes = figure.subplots()
+    noise = frame["sensor.noise_std"]
+    axes.fill_between(noise, frame["theta_range_low"], frame["theta_range_high"], alpha=0.25,
+                      label="Θ whose success interval overlaps the best")  # fmt: skip
+    axes.plot(noise, frame["best_theta"], "o-", label="highest success rate")
+    axes.plot(noise, frame["theta_min_estimation_error"], "s--",
+              label=f"lowest median estimation error (slope {slope:.2f})")  # fmt: skip
+    reference = frame["theta_min_estimation_error"].iloc[0] * (noise / noise.iloc[0]) ** -0.25
+    axes.plot(
+        noise, reference, ":", color="grey", label="Khalil: Θ* ∝ noise^(-1/4) (4th-order block)"
+    )
+    axes.set_xscale("log")
+    axes.set_yscale("log", base=2)
+    axes.set_xlabel("sensor.noise_std")
+    axes.set_ylabel("Θ")
+    axes.legend(fontsize="small")
+    axes.set_title("The best high-gain parameter against the noise level")
+    FigureCanvasAgg(figure)
+    figure.savefig(path, dpi=120)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*", default=list(STUDIES))
+    parser.add_argument("--out", type=Path, default=ROOT / "results")
+    args = parser.parse_args(argv)
+    quadjax.configure(compilation_cache=True)
+    from quadjax.api import plot
+    from quadjax.engine import run_sweep
+
+    for name in args.names:
+        options, theorem1 = STUDIES[name]
+        out = args.out / name
+        study = quadjax.load_study(ROOT / "configs" / f"{name}.yaml")
+        print(f"{name}: {study.n_trajectories} trajectories", flush=True)
+        run_sweep(study, out, progress=False)
+        made = plot(out, **options, theorem1=theorem1)
+        print(f"  report: {made['report']}")
+        if made["theorem1"] is not None:
+            print(f"  {made['report'].parent / 'theorem1.csv'}")
+        if name == "theta_noise":
+            results = quadjax.open_results(out)
+            frame, slope = best_theta(results)
+            frame.to_csv(out / "best_theta.csv", index=False)
+            best_theta_figure(frame, slope, out / "best_theta.png")
+            print(frame.round(3).to_string(index=False))
+            print(f"  slope of log(Theta*) against log(noise): {slope:.3f}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

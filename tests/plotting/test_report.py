@@ -1,0 +1,139 @@
+"""`quadjax plot` on a real small sweep: every figure, its CSV, Theorem 1 and the report."""
+
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+
+import matplotlib.image
+import numpy as np
+import pandas as pd
+import pytest
+
+import quadjax
+
+STUDY = """
+name: report
+scenario: {sim.t_final: 2.0, metrics.transient: 1.0}
+axes:
+  observer.theta: [1.0, 2.0, 4.0]
+  initial_error.magnitude: [0.05, 1.0]
+n_seeds: 3
+seed: 3
+"""
+
+
+def cli(*args, check=True):
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadjax", *map(str, args)], capture_output=True, text=True
+    )
+    if check:
+        assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    root = tmp_path_factory.mktemp("report")
+    (root / "s.yaml").write_text(textwrap.dedent(STUDY))
+    cli("sweep", root / "s.yaml", "--out", root / "out")
+    return root / "out"
+
+
+@pytest.mark.slow
+def test_plot_writes_every_figure_its_csv_theorem1_and_the_report(results):
+    proc = cli("plot", results, "--theorem1", "--metric", "position_rms_window")
+    assert "report: " in proc.stdout
+    figures = sorted((results / "figures").glob("*.png"))
+    # one pair and two single axes, four quantities each
+    assert len(figures) == 12
+    for figure in figures:
+        assert figure.with_suffix(".csv").exists()
+        assert figure.stat().st_size > 10_000
+    ds = quadjax.open_results(results)
+    frame = pd.read_csv(
+        results / "figures" / "success_by_observer.theta_x_initial_error.magnitude.csv"
+    )
+    expected = quadjax.success(ds).mean("seed").values.ravel()
+    np.testing.assert_allclose(frame["success_rate"], expected)
+    theorem = pd.read_csv(results / "theorem1.csv")
+    assert list(theorem.columns[:6]) == [
+        "observer.theta",
+        "initial_error.magnitude",
+        "gamma_theta",
+        "G",
+        "certified",
+        "success_rate",
+    ]
+    assert len(theorem) == 6
+    np.testing.assert_allclose(theorem["success_rate"], expected)
+    html = (results / "report.html").read_text()
+    assert html.count("<img ") == 12 and "data:image/png;base64," in html
+    assert "Theorem 1 certifies" in html and "Divergence reasons" in html
+    assert ds.attrs["study_hash"] in html
+
+
+@pytest.mark.slow
+def test_plot_in_svg_and_a_single_axis(results, tmp_path):
+    copy = tmp_path / "out"
+    shutil.copytree(results, copy)
+    cli(
+        "plot",
+        copy,
+        "--x",
+        "observer.theta",
+        "--where",
+        "initial_error.magnitude=1.0",
+        "--format",
+        "svg",
+    )
+    assert sorted(p.name for p in (copy / "figures").glob("*.svg")) == [
+        "diverged_by_observer.theta.svg",
+        "success_by_observer.theta.svg",
+    ]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (
+            ["--x", "theta"],
+            "unknown axis 'theta'; valid axes: initial_error.magnitude, observer.theta",
+        ),
+        (["--metric", "iae"], "unknown metric 'iae'; valid metrics: chattering, control_effort"),
+        (["--where", "observer.theta=3"], "not a value of the axis; values: 1, 2, 4"),
+        (["--where", "observer.theta"], "--where observer.theta: expected key=number"),
+        (["--format", "gif"], "--format gif: expected png, svg or pdf"),
+    ],
+)
+def test_bad_axis_metric_or_where_is_one_line_and_exit_2(results, args, message):
+    proc = cli("plot", results, *args, check=False)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("quadjax: error: ") and message in lines[0], (
+        proc.stderr
+    )
+
+
+def chromium():
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    chromium() is None and not os.environ.get("CI"), reason="no Chromium here (CI installs it)"
+)
+def test_report_renders_with_its_images_in_a_headless_browser(results, tmp_path):
+    cli("plot", results)
+    shot = tmp_path / "shot.png"
+    subprocess.run(
+        [chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+         f"--screenshot={shot}", "--window-size=1200,2400", f"file://{results / 'report.html'}"],
+        capture_output=True, timeout=120, check=True,
+    )  # fmt: skip
+    pixels = matplotlib.image.imread(shot)[..., :3]
+    # Decoded heatmaps fill the page with viridis colours; a broken image shows none.
+    saturation = pixels.max(axis=-1) - pixels.min(axis=-1)
+    assert float((saturation > 0.3).mean()) > 0.05

@@ -1,0 +1,267 @@
+"""The compiled closed loop: convergence order, batching, recompilation, faults, gradients."""
+
+import functools
+import os
+import subprocess
+import sys
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from quadjax.model.coordinates import to_canonical
+from quadjax.simulation import closed_loop as cl
+from quadjax.simulation.divergence import (
+    DIVERGENCE_CHECKS,
+    DIVERGENCE_REASONS,
+    divergence_reason,
+)
+
+from ..helpers import config, random_inputs, random_states, run, tree_allclose
+
+
+def final_position(cfg, solver, dt, seed=0):
+    return np.asarray(run(cfg, seed=seed, solver=solver, dt=dt).final_state.X[:3])
+
+
+ORDER_TEST = ("sim.t_final=0.5", "metrics.transient=0.2")
+
+
+@functools.cache
+def order_test_reference():
+    return final_position(config(*ORDER_TEST), "dopri8", 0.01 / 128)
+
+
+@pytest.mark.parametrize("solver, order", [("rk4", 4), ("heun", 2), ("bosh3", 3)])
+def test_observed_convergence_order(solver, order):
+    """log(error) vs log(dt) has the solver's nominal slope (paper loop, noise on, 0.5 s)."""
+    cfg = config(*ORDER_TEST)
+    reference = order_test_reference()
+    dts = 0.01 / np.array([4, 8, 16, 32])
+    errors = [np.linalg.norm(final_position(cfg, solver, dt) - reference) for dt in dts]
+    slope = np.polyfit(np.log(dts), np.log(errors), 1)[0]
+    assert abs(slope - order) < 0.25, (slope, errors)
+
+
+def test_results_do_not_depend_on_the_step_beyond_solver_error():
+    """Noise is held per sensor period: halving the default dt changes the result by < 1e-3 m."""
+    cfg = config()
+    a = final_position(cfg, "rk4", cfg.sim.dt)
+    b = final_position(cfg, "rk4", cfg.sim.dt / 2)
+    assert 0 < np.linalg.norm(a - b) < 1e-3
+
+
+def broadcast(scenario, n):
+    return jax.tree.map(lambda leaf: jnp.broadcast_to(leaf, (n, *leaf.shape)), scenario)
+
+
+def test_vector_field_on_a_trailing_batch_equals_each_trajectory():
+    """The model's functions take a batch in trailing axes: lanes with different parameters,
+    gains, states and a moving reference give what each lane gives alone."""
+    cfg = config("reference.kind=helix", "disturbance.force_x=0.1", "disturbance.torque_psi=0.01")
+    spec = cfg.spec()
+    n, rng = 5, np.random.default_rng(3)
+
+    def vary(leaf):  # each lane's parameters scaled by its own factor in [0.8, 1.2]
+        leaf = jnp.broadcast_to(leaf, (n, *jnp.shape(leaf)))
+        return leaf * jnp.asarray(rng.uniform(0.8, 1.2, size=leaf.shape))
+
+    scenarios = jax.tree.map(vary, cfg.params())
+    states = jax.vmap(lambda p: cl.initial_state(p, spec))(scenarios)
+    X = random_states(4, n)
+    states = eqx.tree_at(
+        lambda s: (s.X, s.observer.Z_hat, s.thrust),
+        states,
+        (X, jax.vmap(to_canonical)(X + 0.05 * random_states(5, n)), random_inputs(6, n)[:, :2]),
+    )
+    held, noise = jnp.asarray(rng.normal(size=(n, 4))), jnp.asarray(rng.normal(size=(n, 4)))
+    t = 1.3
+
+    def lanes_last(tree):
+        return jax.tree.map(lambda leaf: jnp.moveaxis(leaf, 0, -1), tree)
+
+    @jax.jit
+    def field(state, scenario, held, noise):
+        with jax.numpy_rank_promotion("allow"):  # a batch of scalars times a batch of vectors
+            return cl.closed_loop_vector_field(t, state, (scenario, held, noise, spec))
+
+    batched = field(lanes_last(states), lanes_last(scenarios), held.T, noise.T)
+    for i in range(n):
+        alone = field(*jax.tree.map(lambda leaf: leaf[i], (states, scenarios, held, noise)))
+        got = jax.tree.map(lambda leaf: leaf[..., i], batched)
+        assert tree_allclose(got, alone, rtol=1e-12, atol=1e-12)
+
+
+def test_batch_over_seeds_equals_loop():
+    cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
+    scenario, spec = cfg.params(), cfg.spec()
+    keys = jax.random.split(jax.random.key(7), 5)
+    batched = cl.simulate_batch_jit(broadcast(scenario, 5), keys, spec)
+    for i, key in enumerate(keys):
+        single = cl.simulate_jit(scenario, key, spec)
+        row = jax.tree.map(lambda leaf: leaf[i], batched)
+        assert tree_allclose(row.metrics, single.metrics, rtol=1e-12, atol=1e-14)
+        assert tree_allclose(row.final_state, single.final_state, rtol=1e-12, atol=1e-14)
+    # Different seeds give different noise, hence different outcomes.
+    assert len(set(np.asarray(batched.metrics["estimation_rms_position"]).round(12))) == 5
+
+
+def test_vmap_of_simulate_over_gains_equals_loop():
+    cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
+    spec = cfg.spec()
+    thetas = [1.5, 2.0, 4.0]
+    scenarios = [
+        config(f"observer.theta={th}", "sim.t_final=2.0", "metrics.transient=1.0").params()
+        for th in thetas
+    ]
+    stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *scenarios)
+    batched = jax.vmap(cl.simulate, in_axes=(0, None, None))(stacked, jax.random.key(0), spec)
+    for i, scenario in enumerate(scenarios):
+        single = cl.simulate_jit(scenario, jax.random.key(0), spec)
+        assert tree_allclose(jax.tree.map(lambda x: x[i], batched.metrics), single.metrics)
+
+
+def test_changing_numbers_does_not_recompile():
+    cfg = config("sim.t_final=0.5", "metrics.transient=0.2")
+    spec = cfg.spec()
+    traces = []
+
+    def traced_simulate(scenario, key, spec):
+        traces.append(spec)  # runs once per trace (compilation), not per call
+        return cl.simulate(scenario, key, spec)
+
+    compiled = jax.jit(traced_simulate, static_argnums=2)
+    compiled(cfg.params(), jax.random.key(0), spec)
+    for overrides in [
+        ["observer.theta=5"],
+        ["controller.k_xi=3", "controller.poles_xi=[-1, -2, -3]"],
+        ["sensor.noise_std=0.05", "plant.m=0.7", "initial.X_hat0=[0,0,0,0,0,0,0,0,0,0,0,0]"],
+        ["controller.k0=50", "reference.position=[1, 0, 2]"],
+    ]:
+        other = config("sim.t_final=0.5", "metrics.transient=0.2", *overrides)
+        assert other.spec() == spec
+        compiled(other.params(), jax.random.key(3), spec)
+    assert len(traces) == 1 and compiled._cache_size() == 1
+
+
+def test_zero_noise_is_deterministic_across_seeds():
+    cfg = config("sensor.noise_std=0", "sim.t_final=1.0", "metrics.transient=0.5")
+    a, b = run(cfg, seed=0), run(cfg, seed=123)
+    assert tree_allclose(a.final_state, b.final_state, rtol=0, atol=0)
+
+
+def reason_of(result):
+    return DIVERGENCE_REASONS[int(result.metrics["divergence_reason"])]
+
+
+def test_tilt_limit_is_flagged_at_its_time():
+    cfg = config("initial.X0=[0,0,0,0,0,0,1.5,0,0,0,0,0]", "sim.t_final=1", "metrics.transient=0.5")
+    result = run(cfg)
+    assert bool(result.metrics["diverged"]) and reason_of(result) == "tilt_limit"
+    assert float(result.metrics["divergence_time"]) == 0.0
+    assert np.isnan(float(result.metrics["final_position_error"]))  # marked invalid
+
+
+def test_diverging_run_is_flagged_never_nan_and_spares_its_batch():
+    """An unstable gain choice ends flagged; its neighbours in the batch are untouched."""
+    base = ["sim.t_final=4", "metrics.transient=2"]
+    good = config(*base).params()
+    bad = config(*base, "observer.theta=0.05", "initial.X_hat0=[0,0,0,0,0,0,0.6,-0.6,0,3,3,0]")
+    stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), good, bad.params(), good)
+    spec = config(*base).spec()
+    keys = jnp.stack([jax.random.key(0)] * 3)
+    batched = cl.simulate_batch_jit(stacked, keys, spec)
+    diverged = np.asarray(batched.metrics["diverged"])
+    assert diverged.tolist() == [False, True, False]
+    assert DIVERGENCE_REASONS[int(batched.metrics["divergence_reason"][1])] != "none"
+    assert 0 < float(batched.metrics["divergence_time"][1]) < 4
+    assert all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree.leaves(batched.final_state))
+    single = cl.simulate_jit(good, jax.random.key(0), spec)
+    for i in (0, 2):
+        row = jax.tree.map(lambda x: x[i], batched)
+        assert tree_allclose(row.metrics, single.metrics, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize(
+    "fault, reason",
+    [
+        (lambda s: eqx.tree_at(lambda t: t.X, s, s.X.at[3].set(jnp.nan)), "non_finite"),
+        (lambda s: eqx.tree_at(lambda t: t.X, s, s.X.at[0].set(1e7)), "state_bound"),
+        (lambda s: eqx.tree_at(lambda t: t.thrust, s, s.thrust.at[0].set(0.0)), "thrust_singular"),
+        (
+            lambda s: eqx.tree_at(lambda t: t.observer.Z_hat, s, s.observer.Z_hat.at[6].set(1.2)),
+            "phi_inverse_domain",
+        ),
+    ],
+)
+def test_divergence_reasons(fault, reason):
+    cfg = config()
+    scenario, spec = cfg.params(), cfg.spec()
+    state = fault(cl.initial_state(scenario, spec))
+    code = divergence_reason(state, jnp.asarray(True), scenario, spec)
+    assert DIVERGENCE_REASONS[int(code)] == reason
+
+
+def test_divergence_reasons_are_one_table():
+    """Each reason's name and predicate live in one table; its index is the stored code."""
+    assert DIVERGENCE_REASONS[0] == "none"
+    assert DIVERGENCE_REASONS[1:] == tuple(check.name for check in DIVERGENCE_CHECKS)
+    assert len(set(DIVERGENCE_REASONS)) == len(DIVERGENCE_REASONS)
+
+
+def test_gradient_through_the_solve_matches_finite_differences():
+    cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
+    spec = cfg.spec()
+    scenario = cfg.params()
+
+    def cost(k_xi, theta):
+        s = eqx.tree_at(lambda t: (t.controller.k_xi, t.observer.theta), scenario, (k_xi, theta))
+        return cl.simulate(s, jax.random.key(1), spec).metrics["ise_position"]
+
+    k_xi, theta = jnp.asarray(10.0), jnp.asarray(2.0)
+    grad = jax.jit(jax.grad(cost, argnums=(0, 1)))(k_xi, theta)
+    h = 1e-4
+    cost_jit = jax.jit(cost)
+    fd_k = (cost_jit(k_xi + h, theta) - cost_jit(k_xi - h, theta)) / (2 * h)
+    fd_theta = (cost_jit(k_xi, theta + h) - cost_jit(k_xi, theta - h)) / (2 * h)
+    np.testing.assert_allclose(grad[0], fd_k, rtol=1e-4)
+    np.testing.assert_allclose(grad[1], fd_theta, rtol=1e-4)
+    assert abs(float(grad[0])) > 0
+
+
+def test_state_feedback_differs_from_output_feedback():
+    cfg = config("sim.t_final=3", "metrics.transient=1")
+    out = run(cfg)
+    state = run(cfg, feedback="state")
+    assert not tree_allclose(out.final_state.X, state.final_state.X, rtol=1e-3)
+
+
+def test_sample_and_hold_sensor_converges_noise_free():
+    cfg = config("sensor.noise_std=0", "sensor.sample_and_hold=true", "sim.t_final=15")
+    metrics = run(cfg).metrics
+    assert not bool(metrics["diverged"])
+    assert float(metrics["final_position_error"]) < 1e-3
+
+
+def test_adaptive_steps_reach_the_reference():
+    cfg = config("sim.t_final=2", "metrics.transient=1")
+    reference = final_position(cfg, "dopri8", 0.01 / 32)  # 8th order: ~1e-12 m off
+    adaptive = run(cfg, solver="tsit5", rtol=1e-8, atol=1e-10).final_state.X[:3]
+    np.testing.assert_allclose(adaptive, reference, atol=1e-7)
+
+
+def test_32_and_64_bit_runs_see_the_same_noise():
+    code = (
+        "import jax, numpy as np, quadjax; from quadjax.simulation import closed_loop as cl; "
+        "print(repr(np.asarray(cl.sensor_noise(jax.random.key(3), 0.2, 5, jax.numpy.float32)"
+        ".astype(np.float64)).tolist()))"
+    )
+    env = dict(os.environ, QUADJAX_X64="0")
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    noise32 = np.array(eval(proc.stdout))  # noqa: S307 (a list literal we printed)
+    noise64 = np.asarray(cl.sensor_noise(jax.random.key(3), 0.2, 5, jnp.float64))
+    np.testing.assert_allclose(noise64, noise32, rtol=1e-7)  # 0.2 rounds differently in 32 bits
+    assert noise64.std() > 0.05

@@ -1,0 +1,94 @@
+"""Unrolled explicit Runge-Kutta: diffrax's own solvers, observed orders, closed-form gradients."""
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from quadjax.simulation.solvers import RK4, SOLVERS, Tableau, UnrolledERK, fixed_step_solve
+
+# A damped oscillator with a time-dependent forcing: y' = A y + (0, sin 3t).
+A = jnp.array([[0.0, 1.0], [-4.0, -0.5]])
+
+
+def field(t, y, args):
+    return A @ y + jnp.stack([0.0, jnp.sin(3.0 * t)])
+
+
+Y0 = jnp.array([1.0, -0.5])
+
+
+@pytest.mark.parametrize("name", ["heun", "bosh3", "tsit5", "dopri5", "dopri8"])
+def test_same_steps_as_diffrax_own_solver(name):
+    """Same tableau, same fixed steps: the unrolled stages give diffrax's result."""
+    choice = SOLVERS[name]
+    ours = fixed_step_solve(choice.fixed_step_solver(), field, Y0, None, 2.0, 40)
+    theirs = diffrax.diffeqsolve(
+        diffrax.ODETerm(field), choice.adaptive(), 0.0, 2.0, 2.0 / 40, Y0,
+        stepsize_controller=diffrax.ConstantStepSize(), max_steps=64,
+    ).ys[-1]  # fmt: skip
+    np.testing.assert_allclose(ours, theirs, rtol=1e-13, atol=1e-14)
+
+
+def test_first_same_as_last_stage_is_recomputed_after_a_jump():
+    """A step flagged as after a jump ignores the kept (stale) last stage; one that is not uses it."""
+    solver, term = SOLVERS["bosh3"].fixed_step_solver(), diffrax.ODETerm(field)
+    fresh = solver.init(term, 0.3, 0.4, Y0, None)
+    stale = fresh + 1.0
+
+    def step(state, jumped):
+        return solver.step(term, 0.3, 0.4, Y0, None, state, jumped)[0]
+
+    np.testing.assert_array_equal(step(stale, jnp.asarray(True)), step(fresh, False))
+    assert not np.allclose(step(stale, jnp.asarray(False)), step(fresh, False))
+
+
+def test_first_same_as_last_matches_diffrax():
+    for name, choice in SOLVERS.items():
+        if choice.adaptive is not None:
+            assert choice.tableau.fsal == choice.adaptive.tableau.fsal, name
+    assert not RK4.fsal
+
+
+@pytest.mark.parametrize("name", list(SOLVERS))
+def test_observed_order_on_a_forced_oscillator(name):
+    """The error of y(2) against a tight Dopri8 solution falls like dt**order."""
+    reference = diffrax.diffeqsolve(
+        diffrax.ODETerm(field), diffrax.Dopri8(), 0.0, 2.0, 1e-3, Y0,
+        stepsize_controller=diffrax.PIDController(rtol=1e-14, atol=1e-16), max_steps=100_000,
+    ).ys[-1]  # fmt: skip
+    choice = SOLVERS[name]
+    steps = {1: [128, 256, 512, 1024], 5: [32, 48, 64, 96], 8: [4, 6, 8, 12]}.get(
+        choice.order, [16, 32, 64, 128]
+    )
+    errors = [
+        float(jnp.linalg.norm(fixed_step_solve(choice.fixed_step_solver(), field, Y0, None, 2.0, n)
+                              - reference))
+        for n in steps
+    ]  # fmt: skip
+    slope = -np.polyfit(np.log(steps), np.log(errors), 1)[0]
+    assert abs(slope - choice.order) < 0.3, (slope, errors)
+
+
+def test_rk4_on_a_linear_decay_is_its_stability_polynomial():
+    """y' = lam y: N steps of RK4 give R(h lam)^N y0 with R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24,
+    and the gradient through the solve is that polynomial's derivative."""
+
+    def solve(lam):
+        return fixed_step_solve(UnrolledERK(RK4, 4), lambda t, y, a: a * y, 1.5, lam, 1.0, 10)
+
+    def closed_form(lam):
+        z = 0.1 * lam
+        return (1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24) ** 10 * 1.5
+
+    lam = -3.7
+    np.testing.assert_allclose(solve(lam), closed_form(lam), rtol=1e-14)
+    np.testing.assert_allclose(jax.grad(solve)(lam), jax.grad(closed_form)(lam), rtol=1e-13)
+
+
+def test_tableau_of_diffrax_keeps_coefficients():
+    bosh3 = Tableau.of(diffrax.Bosh3.tableau)
+    assert bosh3.c == (0.5, 0.75, 1.0)
+    assert bosh3.b == (2 / 9, 1 / 3, 4 / 9, 0.0)
+    assert bosh3.fsal
