@@ -33,6 +33,7 @@ _EXPORTS = {
     "load_scenario": "config.scenario",
     "load_study": "config.study",
     "open_results": "api",
+    "plot": "api",
     "plot_paper_figures": "plotting.trajectories",
     "plot_trajectory_summary": "plotting.trajectories",
     "run": "api",

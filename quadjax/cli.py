@@ -151,6 +151,10 @@ def sweep(
     ] = None,
     num_processes: Annotated[int | None, typer.Option(min=1)] = None,
     process_id: Annotated[int | None, typer.Option(min=0)] = None,
+    refine: Annotated[
+        bool,
+        typer.Option("--refine", help="Add seeds to undecided cells (the study's refine: key)."),
+    ] = False,
 ) -> None:
     """Run a Monte-Carlo study; resume it if OUT already holds part of it."""
     from .config.files import ConfigError
@@ -159,6 +163,8 @@ def sweep(
 
     try:
         spec = load_study(study, set_ or [])
+        if refine and spec.config.refine is None:
+            spec = load_study(study, [*(set_ or []), "refine={}"])
     except ConfigError as exc:
         _fail(str(exc))
     if coordinator is not None or num_processes is not None:
@@ -189,6 +195,13 @@ def sweep(
         with xr.open_zarr(report.dataset_path) as ds:
             for line in success_by_axis(ds, spec):
                 typer.echo(line)
+            if "valid" in ds:
+                used, most = int(ds["valid"].sum()), int(ds["n"].max())
+                uniform = spec.n_points * most
+                typer.echo(
+                    f"refinement: {used} trajectories, {int(ds['n'].min())}-{most} per cell; a "
+                    f"uniform grid of {most} seeds needs {uniform} ({uniform - used} saved)"
+                )
         typer.echo(f"wrote {report.dataset_path}, {out}/summary.csv, {out}/study.yaml")
 
 

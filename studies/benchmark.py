@@ -151,7 +151,8 @@ def compile_times(n_trajectories=64):
 def sweep_memory(n_trajectories, horizon_s, chunk_size=1024):
     """``quadjax sweep`` over n noise seeds in fresh processes: peak resident memory (GB) and
     wall time with an empty compilation cache, then the wall time again with the cache filled
-    (the sustained rate: compilation is paid once per study)."""
+    (the sustained rate: compilation is paid once per study). Wall times are of the whole
+    process, from its start (imports included) to its exit."""
     with tempfile.TemporaryDirectory() as tmp:
         study = Path(tmp) / "memory.yaml"
         study.write_text(
@@ -174,11 +175,14 @@ def sweep_memory(n_trajectories, horizon_s, chunk_size=1024):
         env = dict(os.environ, QUADJAX_CACHE_DIR=str(Path(tmp) / "cache"))
         runs = []
         for out in ("cold", "warm"):
+            start = time.perf_counter()
             proc = subprocess.run(
                 [sys.executable, "-c", code, str(study), str(Path(tmp) / out)],
                 capture_output=True, text=True, env=env,
             )  # fmt: skip
-            runs.append(eval(proc.stdout.strip().splitlines()[-1]))  # noqa: S307 (our own dict)
+            run = eval(proc.stdout.strip().splitlines()[-1])  # noqa: S307 (our own dict)
+            run["wall_s"] = time.perf_counter() - start  # the whole process, imports included
+            runs.append(run)
     cold, warm = runs
     result = {
         "n_trajectories": n_trajectories,

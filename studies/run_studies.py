@@ -27,7 +27,10 @@ STUDIES = {
         True,
     ),
     "gains_k_poles": ({"x": "controller.k_xi", "y": "controller.poles_xi"}, False),
-    "robustness_mismatch": ({"x": "plant.m", "y": "disturbance.force_x"}, False),
+    "robustness_mismatch": (
+        {"x": "plant.m", "y": "disturbance.force_x", "where": {"plant.Ix": 0.0142}},
+        False,
+    ),
 }
 
 
@@ -60,38 +63,42 @@ def best_theta(results, confidence: float = 0.95):
             "theta_range_low": overlapping.min(),
             "theta_range_high": overlapping.max(),
             "theta_min_estimation_error": theta[np.nanargmin(error)] if np.isfinite(error).any() else np.nan,
+            "largest_theta_succeeding": theta[rate >= 0.5].max() if (rate >= 0.5).any() else np.nan,
             "paper_theta_2_success_rate": float(rate[np.argmin(np.abs(theta - 2.0))]) if np.any(np.isclose(theta, 2.0)) else np.nan,
         })  # fmt: skip
     frame = pd.DataFrame(rows)
-    fit = frame.dropna(subset=["theta_min_estimation_error"])
-    slope = float(
-        np.polyfit(np.log(fit["sensor.noise_std"]), np.log(fit["theta_min_estimation_error"]), 1)[0]
-    )
-    return frame, slope
+    slopes = {}
+    for column in ("theta_min_estimation_error", "largest_theta_succeeding"):
+        fit = frame.dropna(subset=[column])
+        x, y = np.log(fit["sensor.noise_std"]), np.log(fit[column])
+        slopes[column] = float(np.polyfit(x, y, 1)[0])
+    return frame, slopes
 
 
-def best_theta_figure(frame, slope, path):
+def best_theta_figure(frame, slopes, path):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(7, 4.5), layout="constrained")
+    figure = Figure(figsize=(7.5, 4.8), layout="constrained")
     axes = figure.subplots()
     noise = frame["sensor.noise_std"]
-    axes.fill_between(noise, frame["theta_range_low"], frame["theta_range_high"], alpha=0.25,
+    axes.fill_between(noise, frame["theta_range_low"], frame["theta_range_high"], alpha=0.2,
                       label="Θ whose success interval overlaps the best")  # fmt: skip
     axes.plot(noise, frame["best_theta"], "o-", label="highest success rate")
+    axes.plot(noise, frame["largest_theta_succeeding"], "^-.",
+              label=f"largest Θ succeeding in half the seeds (slope {slopes['largest_theta_succeeding']:.2f})")  # fmt: skip
     axes.plot(noise, frame["theta_min_estimation_error"], "s--",
-              label=f"lowest median estimation error (slope {slope:.2f})")  # fmt: skip
-    reference = frame["theta_min_estimation_error"].iloc[0] * (noise / noise.iloc[0]) ** -0.25
-    axes.plot(
-        noise, reference, ":", color="grey", label="Khalil: Θ* ∝ noise^(-1/4) (4th-order block)"
-    )
+              label=f"lowest median estimation error (slope {slopes['theta_min_estimation_error']:.2f})")  # fmt: skip
+    start = frame["largest_theta_succeeding"].iloc[0]
+    for power, style in ((-0.25, ":"), (-0.5, "--")):
+        axes.plot(noise, start * (noise / noise.iloc[0]) ** power, style, color="grey", linewidth=0.8,
+                  label=f"noise^({power:g}): high-gain theory, block order {int(-1 / power)}")  # fmt: skip
     axes.set_xscale("log")
     axes.set_yscale("log", base=2)
     axes.set_xlabel("sensor.noise_std")
     axes.set_ylabel("Θ")
-    axes.legend(fontsize="small")
-    axes.set_title("The best high-gain parameter against the noise level")
+    axes.legend(fontsize="x-small")
+    axes.set_title("The high-gain parameter against the noise level")
     FigureCanvasAgg(figure)
     figure.savefig(path, dpi=120)
 
@@ -121,7 +128,8 @@ def main(argv=None):
             frame.to_csv(out / "best_theta.csv", index=False)
             best_theta_figure(frame, slope, out / "best_theta.png")
             print(frame.round(3).to_string(index=False))
-            print(f"  slope of log(Theta*) against log(noise): {slope:.3f}")
+            for column, value in slope.items():
+                print(f"  slope of log({column}) against log(noise): {value:.3f}")
 
 
 if __name__ == "__main__":

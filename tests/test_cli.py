@@ -113,3 +113,18 @@ def test_an_older_results_folder_is_refused_with_its_version(tmp_path):
     assert proc.returncode == 2
     assert "was written by an older quadjax (results format 1" in proc.stderr
     assert "use --force" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_demo_reproduces_the_paper_sweeps_and_reports(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadjax", "demo", "--out", str(tmp_path)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert f"open the report: {tmp_path / 'demo' / 'report.html'}" in proc.stdout
+    assert (tmp_path / "paper" / "metrics.json").exists()
+    assert (tmp_path / "paper" / "noise_free" / "summary.png").exists()
+    assert (tmp_path / "demo" / "theorem1.csv").exists()
+    html = (tmp_path / "demo" / "report.html").read_text()
+    assert "Theorem 1 certifies" in html and html.count("<img ") == 6

@@ -16,9 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import xarray as xr
-from scipy import stats
 
-from .success import success
+from .success import success, valid_mask
 
 LABELS = ("fails", "undecided", "holds")
 
@@ -33,6 +32,8 @@ def clopper_pearson(successes, n, confidence: float = 0.95):
     $[B(\\alpha/2; k, n-k+1),\\; B(1-\\alpha/2; k+1, n-k)]$ with $B$ the beta quantile, $0$ and $1$
     at the ends; NaN where ``n`` is 0.
     """
+    from scipy import stats
+
     k, n = np.asarray(successes, float), np.asarray(n, float)
     alpha = 1.0 - confidence
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -119,10 +120,10 @@ class CellTable:
         ``ci_high``, the rates, the metric quantiles, one label column per level."""
         import pandas as pd
 
-        frame = self.cells.to_dataframe().reset_index()
+        frame = self.cells.to_dataframe(dim_order=self.axes).reset_index()
         keys = [
-            name for name, coord in self.cells.coords.items()
-            if coord.ndim == 1 and coord.dims[0] in self.axes
+            name for axis in self.axes for name, coord in self.cells.coords.items()
+            if coord.ndim == 1 and coord.dims[0] == axis
         ]  # fmt: skip
         columns = [*keys, "n", "successes", "success_rate", "ci_low", "ci_high", "diverged_rate"]
         columns += (
@@ -161,15 +162,15 @@ def cell_table(
             raise SelectionError(f"level {level} must be between 0 and 1")
     check_metric(ds, metric)
     ok = success(ds, **thresholds)
-    ds = ds.assign(success=ok)
+    ds = ds.assign(success=ok, valid=valid_mask(ds))
     ds, fixed = select(ds, dict(where or {}))
     dims = [dim_of(ds, a) for a in axes]
     if len(set(dims)) != len(dims):
         raise SelectionError(f"axes {list(axes)} are the same grid dimension")
     pooled = [d for d in grid_dims(ds) if d not in dims]
     stacked = ds.stack(sample=[*pooled, "seed"])
-    n = stacked["success"].notnull().sum("sample")
-    successes = stacked["success"].sum("sample")
+    n = stacked["valid"].sum("sample")
+    successes = (stacked["success"] & stacked["valid"]).sum("sample")
     low, high = clopper_pearson(successes.values, n.values, confidence)
     cells = xr.Dataset(
         {
@@ -178,7 +179,7 @@ def cell_table(
             "success_rate": successes / n,
             "ci_low": (successes.dims, low),
             "ci_high": (successes.dims, high),
-            "diverged_rate": stacked["diverged"].mean("sample"),
+            "diverged_rate": (stacked["diverged"] & stacked["valid"]).sum("sample") / n,
         }
     )
     if metric is not None:

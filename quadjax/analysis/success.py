@@ -133,13 +133,22 @@ def success(
     **Returns:**
 
     A boolean ``DataArray`` named ``success`` over the dataset's dimensions (grid and seed for
-    a sweep, none for a run). Nothing is recomputed: this reads stored metrics only.
+    a sweep, none for a run). Nothing is recomputed: this reads stored metrics only. In a
+    refined sweep, the seeds a cell does not have (``valid`` False) are False: divide by
+    :func:`valid_mask` for rates.
     """
     missing = [name for name in (*CRITERION_INPUTS, NOISE_VARIABLE) if name not in dataset]
     if missing:
         raise ValueError(f"the dataset lacks {missing}, which the success criterion needs")
     criterion = (criterion or criterion_of(dataset)).replace(**thresholds)
-    result = criterion.evaluate(dataset, dataset[NOISE_VARIABLE])
+    result = criterion.evaluate(dataset, dataset[NOISE_VARIABLE]) & valid_mask(dataset)
     result.name = "success"
     result.attrs = {"criterion": criterion.to_json()}
     return result
+
+
+def valid_mask(dataset: xr.Dataset) -> xr.DataArray:
+    """Which (grid point, seed) entries exist: all of them, except in a refined sweep."""
+    if "valid" in dataset:
+        return dataset["valid"].astype(bool)
+    return dataset["diverged"].notnull()

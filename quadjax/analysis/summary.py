@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from .success import success
+from .success import success, valid_mask
 
 SUMMARY_COSTS = ("position_rms_window", "iae_position", "estimation_rms_position")
 
@@ -17,16 +17,17 @@ def summary_table(ds: xr.Dataset, study, **thresholds):
     """
     import pandas as pd
 
-    ds = ds.assign(success=success(ds, **thresholds))
+    ds = ds.assign(success=success(ds, **thresholds), valid=valid_mask(ds))
     point_dims = [d.name for d in study.dimensions]
     stacked = ds.stack(point=point_dims) if point_dims else ds.expand_dims(point=[0])
     rows = []
     for i in range(stacked.sizes["point"]):
         sel = stacked.isel(point=i)
         row = {key: float(sel[key]) for dim in study.dimensions for key in dim.values}
-        row["n"] = int(sel.sizes["seed"])
-        row["success_rate"] = float(sel["success"].mean())
-        row["diverged_rate"] = float(sel["diverged"].mean())
+        n = int(sel["valid"].sum())
+        row["n"] = n
+        row["success_rate"] = float(sel["success"].sum()) / n
+        row["diverged_rate"] = float((sel["diverged"] & sel["valid"]).sum()) / n
         for cost in SUMMARY_COSTS:
             if cost in sel:
                 values = sel[cost].values
@@ -41,10 +42,12 @@ def summary_table(ds: xr.Dataset, study, **thresholds):
 
 def success_by_axis(ds: xr.Dataset, study, **thresholds) -> list[str]:
     """Lines of a short table: the success rate along each dimension (others averaged)."""
-    ok = success(ds, **thresholds)
-    lines = [f"success rate {float(ok.mean()):.3f} over {study.n_trajectories} trajectories"]
+    ok, valid = success(ds, **thresholds), valid_mask(ds)
+    total = int(valid.sum())
+    lines = [f"success rate {float(ok.sum()) / total:.3f} over {total} trajectories"]
     for dim in study.dimensions:
-        rates = ok.mean([d for d in ok.dims if d != dim.name]).values
+        others = [d for d in ok.dims if d != dim.name]
+        rates = (ok.sum(others) / valid.sum(others)).values
         for key, values in dim.values.items():
             cells = "  ".join(f"{v:.4g}: {r:.2f}" for v, r in zip(values, rates))
             lines.append(f"  {key:<28} {cells}")

@@ -161,6 +161,17 @@ class InitialError(_Strict):
     ] * 12
 
 
+class Refine(_Strict):
+    """Adaptive seeds: rounds of extra seeds for the cells whose success interval straddles a
+    level, until every cell is decided, reaches ``max_seeds``, or ``budget`` is spent."""
+
+    levels: Annotated[list[Annotated[float, Field(gt=0, lt=1)]], Field(min_length=1)] = [0.5, 0.9]
+    confidence: Annotated[float, Field(gt=0, lt=1)] = 0.95
+    round_seeds: Annotated[int, Field(ge=1)] | None = None  # seeds added per round (n_seeds)
+    max_seeds: Annotated[int, Field(ge=1)] | None = None  # per cell (8 n_seeds)
+    budget: Annotated[int, Field(ge=0)] | None = None  # extra trajectories in all (no limit)
+
+
 class StudyConfig(_Strict):
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
     base: str | None = None
@@ -173,6 +184,7 @@ class StudyConfig(_Strict):
     initial_error: InitialError | None = None
     metrics: list[str] | None = None  # kept metrics (default: all)
     keep_trajectories: Annotated[int, Field(ge=0)] = 0  # full trajectories of the first seeds
+    refine: Refine | None = None  # adaptive seeds for undecided cells
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -245,13 +257,21 @@ class Study:
         """Hash of everything that determines the computed numbers.
 
         Not chunking, not devices, and not the success thresholds, which are applied to the
-        stored metrics after the run (:func:`quadjax.success`).
+        stored metrics after the run (:func:`quadjax.success`), unless the study refines: its
+        thresholds then decide which cells get more seeds.
         """
         doc = self.resolved()
-        for name in declared_settings(SuccessCriterion):
-            doc["scenario"]["metrics"].pop(name, None)
+        if self.config.refine is None:
+            for name in declared_settings(SuccessCriterion):
+                doc["scenario"]["metrics"].pop(name, None)
         text = json.dumps(doc, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @property
+    def refine_limits(self) -> tuple[int, int, int | None]:
+        """(seeds per round, max seeds per cell, budget) of a refining study."""
+        refine, n = self.config.refine, self.config.n_seeds
+        return (refine.round_seeds or n, max(refine.max_seeds or 8 * n, n), refine.budget)
 
     def success_criterion(self) -> SuccessCriterion:
         """The study's success thresholds (its scenario's ``metrics.*`` success keys)."""

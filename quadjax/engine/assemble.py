@@ -56,6 +56,44 @@ def noise_std_by_point(study: Study) -> np.ndarray:
     )
 
 
+def base_outcomes(study: Study, out: Path, n_chunks: int, names) -> dict[str, np.ndarray]:
+    """The base sweep's outcomes from its parts, each ``(n_points, n_seeds)``."""
+    parts = [store.read_part(out, c, names) for c in range(n_chunks)]
+    return {
+        name: np.concatenate([p[name] for p in parts])[: study.n_trajectories].reshape(
+            study.n_points, study.config.n_seeds
+        )
+        for name in names
+    }
+
+
+FILL = {"diverged": False, "divergence_reason": -1}  # for seeds a cell does not have
+
+
+def with_refinement(study: Study, out: Path, names, base: dict):
+    """The base outcomes widened by the refinement rounds: ``(n_points, max seeds)`` arrays and
+    the mask of the (point, seed) entries that exist."""
+    from .refine import read_rounds
+
+    rounds = read_rounds(out, names)
+    n_seeds = study.config.n_seeds
+    width = max([n_seeds, *(int(r["seed"].max()) + 1 for r in rounds)])
+    valid = np.zeros((study.n_points, width), bool)
+    valid[:, :n_seeds] = True
+    widened = {}
+    for name in names:
+        values = base[name]
+        fill = FILL.get(name, np.nan)
+        full = np.full((study.n_points, width), fill, dtype=values.dtype)
+        full[:, :n_seeds] = values
+        for r in rounds:
+            full[r["point"], r["seed"]] = r[name]
+        widened[name] = full
+    for r in rounds:
+        valid[r["point"], r["seed"]] = True
+    return widened, valid
+
+
 def assemble(study: Study, out: Path, n_chunks: int, chunk_size: int) -> Path:
     """Gather every part into the labelled ``results.zarr`` and ``summary.csv`` (atomically)."""
     import xarray as xr
@@ -64,23 +102,27 @@ def assemble(study: Study, out: Path, n_chunks: int, chunk_size: int) -> Path:
     from ..analysis.summary import summary_table
 
     names = outcome_names(study)
-    parts = [store.read_part(out, c, names) for c in range(n_chunks)]
-    shape = (*study.shape, study.config.n_seeds)
+    flat = base_outcomes(study, out, n_chunks, names)  # each (n_points, n_seeds)
     grid_dims = [d.name for d in study.dimensions]
+    extra = {}
+    if study.config.refine is not None:
+        flat, valid = with_refinement(study, out, names, flat)
+        extra["valid"] = ([*grid_dims, "seed"], valid.reshape(*study.shape, -1),
+                          {"long_name": "the cell has this seed (refined cells have more)"})  # fmt: skip
+        extra["n"] = (grid_dims, valid.sum(-1).reshape(study.shape),
+                      {"long_name": "trajectories of the cell"})  # fmt: skip
     variables = {
-        name: outcome_variable(
-            name,
-            np.concatenate([p[name] for p in parts])[: study.n_trajectories].reshape(shape),
-            [*grid_dims, "seed"],
-        )
+        name: outcome_variable(name, flat[name].reshape(*study.shape, -1), [*grid_dims, "seed"])
         for name in names
     }
+    variables.update(extra)
     variables[NOISE_VARIABLE] = outcome_variable(
         NOISE_VARIABLE, noise_std_by_point(study), grid_dims
     )
+    n_seeds_stored = next(iter(flat.values())).shape[-1]
     ds = xr.Dataset(
         variables,
-        coords={"seed": ("seed", np.arange(study.config.n_seeds)), **grid_coords(study)},
+        coords={"seed": ("seed", np.arange(n_seeds_stored)), **grid_coords(study)},
         attrs={
             **study_attrs(study),
             "chunk_size": chunk_size,

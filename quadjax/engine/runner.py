@@ -21,9 +21,10 @@ import numpy as np
 
 from ..config.study import Study, resolved_yaml
 from . import store
-from .assemble import assemble
+from .assemble import assemble, base_outcomes, noise_std_by_point
 from .compile import compile_per_device, exported_kernel
 from .kernel import make_kernel, outcome_names, stacked_params
+from .refine import refine
 
 
 @dataclass
@@ -86,6 +87,7 @@ def run_sweep(
         todo = [c for c in mine if not store.has_part(out, c, names)]
         start_time = time.perf_counter()
         computed = 0
+        runner = None
         if todo:
             runner = _ChunkRunner(study, devices, chunk_size, spmd)
             computed = runner.run(out, todo, names, progress, on_chunk)
@@ -99,6 +101,17 @@ def run_sweep(
     dataset_path = None
     if process_index == 0:
         store.remove_stale_temporaries(out)  # every process has written its parts
+        if study.config.refine is not None:  # on process 0, once the base sweep is complete
+            with store.lock(out, process_index):
+                start_time = time.perf_counter()
+                runner = runner or _ChunkRunner(study, devices, chunk_size, spmd)
+                base = base_outcomes(study, out, n_chunks, names)
+                extra, _ = refine(study, out, runner, names, base, noise_std_by_point(study).ravel(),
+                                  on_round=on_chunk)  # fmt: skip
+                computed += extra
+                seconds = time.perf_counter() - start_time
+                store.add_wall_time(out, process_index, seconds)
+                wall += seconds
         dataset_path = assemble(study, out, n_chunks, chunk_size)
     return SweepReport(out, n_total, computed, wall, dataset_path)
 
@@ -119,18 +132,19 @@ class _ChunkRunner:
             mesh = Mesh(np.asarray(devices), ("batch",))
             self.sharding = NamedSharding(mesh, PartitionSpec("batch"))
 
-    def inputs(self, start: int, stop: int):
-        n_seeds = self.study.config.n_seeds
-        index = _padded(np.arange(start, stop), self.per_device * len(self.devices))
-        point = index // n_seeds
+    def inputs(self, point: np.ndarray, seed: np.ndarray):
+        """Kernel inputs of trajectories (grid point, seed index), padded to the chunk."""
+        size = self.per_device * len(self.devices)
+        point, seed = _padded(point, size), _padded(seed, size)
         return (
             jax.tree.map(lambda leaf: leaf[point], self.params),
             self.study.error_bounds[point],
-            (index % n_seeds).astype(np.int64),
+            seed.astype(np.int64),
         )
 
-    def evaluate(self, start: int, stop: int) -> dict[str, np.ndarray]:
-        inputs = self.inputs(start, stop)
+    def evaluate_pairs(self, point: np.ndarray, seed: np.ndarray) -> dict[str, np.ndarray]:
+        """Outcomes of the trajectories (point[i], seed[i]), at most one chunk of them."""
+        inputs = self.inputs(point, seed)
         if self.spmd:
             outcome = jax.device_get(self.kernel(*jax.device_put(inputs, self.sharding)))
         else:
@@ -150,7 +164,13 @@ class _ChunkRunner:
             ]
             parts = jax.device_get(pending)
             outcome = {k: np.concatenate([part[k] for part in parts]) for k in parts[0]}
-        return {name: np.asarray(values)[: stop - start] for name, values in outcome.items()}
+        return {name: np.asarray(values)[: len(point)] for name, values in outcome.items()}
+
+    def evaluate(self, start: int, stop: int) -> dict[str, np.ndarray]:
+        """Outcomes of the trajectories numbered start..stop-1 (C order of point, seed)."""
+        index = np.arange(start, stop)
+        n_seeds = self.study.config.n_seeds
+        return self.evaluate_pairs(index // n_seeds, index % n_seeds)
 
     def run(self, out: Path, todo: list[int], names, progress, on_chunk) -> int:
         from tqdm import tqdm

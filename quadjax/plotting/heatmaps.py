@@ -31,14 +31,15 @@ QUANTITY_LABELS = {
 
 
 def is_log_spaced(values) -> bool:
-    """Three or more positive values with a constant ratio (or two spanning a decade or more)."""
+    """Increasing positive values with a constant ratio, or spanning a decade or more."""
     values = np.asarray(values, float)
     if values.size < 2 or np.any(values <= 0) or np.any(np.diff(values) <= 0):
         return False
     ratios = values[1:] / values[:-1]
-    if values.size == 2:
-        return ratios[0] >= 10
-    return bool(np.allclose(ratios, ratios[0], rtol=1e-6)) and ratios[0] > 1.5
+    constant = (
+        values.size > 2 and bool(np.allclose(ratios, ratios[0], rtol=1e-6)) and ratios[0] > 1.5
+    )
+    return constant or values[-1] / values[0] >= 10
 
 
 def cell_edges(values, log: bool) -> np.ndarray:
@@ -116,8 +117,8 @@ def heatmap_figure(ds: xr.Dataset, table: CellTable, quantity: str) -> Figure:
     figure.colorbar(mesh, ax=axes, label=bar_label)
     axes.set_xscale("log" if x_log else "linear")
     axes.set_yscale("log" if y_log else "linear")
-    axes.set_xticks(x, [f"{v:g}" for v in x], minor=False)
-    axes.set_yticks(y, [f"{v:g}" for v in y], minor=False)
+    axes.set_xticks(x, [f"{v:.3g}" for v in x], minor=False)
+    axes.set_yticks(y, [f"{v:.3g}" for v in y], minor=False)
     axes.minorticks_off()
     axes.set_xlabel(x_label)
     axes.set_ylabel(y_label)
@@ -168,7 +169,7 @@ def line_figure(ds: xr.Dataset, table: CellTable, quantity: str) -> Figure:
         axes.legend(fontsize="small")
     if is_log_spaced(x):
         axes.set_xscale("log")
-    axes.set_xticks(x, [f"{v:g}" for v in x])
+    axes.set_xticks(x, [f"{v:.3g}" for v in x])
     axes.minorticks_off()
     axes.set_xlabel(x_label)
     axes.set_ylabel(y_label)

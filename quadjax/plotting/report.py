@@ -16,7 +16,7 @@ import pandas as pd
 import xarray as xr
 
 from ..analysis.cells import CellTable, clopper_pearson, grid_dims
-from ..analysis.success import success
+from ..analysis.success import success, valid_mask
 from ..simulation.divergence import DIVERGENCE_CHECKS, DIVERGENCE_REASONS
 
 STYLE = """
@@ -118,16 +118,17 @@ def describe(table: CellTable, quantity: str) -> str:
 
 def headline(ds: xr.Dataset, confidence: float = 0.95) -> pd.DataFrame:
     ok = success(ds)
-    n = int(ok.size)
+    n = int(valid_mask(ds).sum())
     k = int(ok.sum())
     low, high = clopper_pearson(k, n, confidence)
     return pd.DataFrame([{
         "trajectories": n,
         "grid points": int(np.prod([ds.sizes[d] for d in grid_dims(ds)])) if grid_dims(ds) else 1,
-        "seeds per point": int(ds.sizes["seed"]),
+        "seeds per point": int(ds.sizes["seed"]) if "valid" not in ds else
+        f"{int(ds['n'].min())}-{int(ds['n'].max())} (refined)",
         "success rate": k / n,
         f"{confidence:.0%} interval": f"[{float(low):.3f}, {float(high):.3f}]",
-        "diverged": float(ds["diverged"].mean()),
+        "diverged": float(ds["diverged"].sum()) / n,
     }])  # fmt: skip
 
 

@@ -112,8 +112,8 @@ def test_bad_axis_metric_and_where_list_valid_names():
 
 
 def test_log_axes_and_edges():
-    assert is_log_spaced([0.5, 1, 2, 4]) and not is_log_spaced([0.1, 0.3, 1.0, 2.0])
-    assert not is_log_spaced([0, 0.2])
+    assert is_log_spaced([0.5, 1, 2, 4]) and is_log_spaced([0.1, 0.3, 1.0, 2.0])  # a decade
+    assert not is_log_spaced([0, 0.2]) and not is_log_spaced([0.45, 0.56, 0.7, 0.85])
     np.testing.assert_allclose(
         cell_edges([1, 2, 4], log=True), [1 / np.sqrt(2), np.sqrt(2), np.sqrt(8), 8 / np.sqrt(2)]
     )
