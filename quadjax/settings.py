@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import equinox as eqx
 
@@ -70,3 +70,19 @@ def declared_settings(cls) -> dict[str, Setting]:
 def undeclared_fields(cls) -> list[str]:
     """Fields of ``cls`` without a :class:`Setting` (filled from other keys, or derived)."""
     return [field.name for field in dataclasses.fields(cls) if "setting" not in field.metadata]
+
+
+class Choice:
+    """A discrete choice of a scenario key, as a small class (a switching law, an observer, ...).
+
+    An abstract base sets ``registry``, the dict of its choices; each subclass that defines a
+    ``name`` is registered there under it, and so becomes a valid value of its scenario key.
+    """
+
+    name: ClassVar[str]
+    registry: ClassVar[dict]
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "name" in cls.__dict__:
+            cls.registry[cls.name] = cls

@@ -8,13 +8,12 @@ degree 2 in $\ddot\psi$. The controller's internal state is $(u_1, \dot u_1)$.
 from __future__ import annotations
 
 import abc
-from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..settings import setting
+from ..settings import Choice, setting
 from .linalg import dot
 from .plant import Attitude, QuadrotorParams, thrust_direction, times_e3
 
@@ -54,25 +53,20 @@ def is_hurwitz_cubic(lambda_xi) -> bool:
     return l1 > 0 and l2 > 0 and l3 > 0 and l3 * l2 > l1
 
 
-class AbstractSwitching(eqx.Module):
+SWITCHING_LAWS: dict[str, type] = {}  # name -> class, filled by subclassing
+
+
+class AbstractSwitching(Choice, eqx.Module):
     r"""A switching law $\mathrm{sw}(\sigma)$ of eqs. (21)-(22); ``controller.switching`` names it.
 
     A subclass with a ``name`` is registered in :data:`SWITCHING_LAWS` and becomes a valid
     value of ``controller.switching``.
     """
 
-    name: ClassVar[str]
-
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        if "name" in cls.__dict__:
-            SWITCHING_LAWS[cls.name] = cls
+    registry = SWITCHING_LAWS
 
     @abc.abstractmethod
     def __call__(self, sigma, k0): ...
-
-
-SWITCHING_LAWS: dict[str, type[AbstractSwitching]] = {}
 
 
 class Sign(AbstractSwitching):

@@ -14,13 +14,12 @@ we integrate one lateral 4x4 block and one vertical 2x2 block.
 from __future__ import annotations
 
 import abc
-from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..settings import setting
+from ..settings import Choice, setting
 from .coordinates import (
     LATERAL_BLOCKS,
     VERTICAL_BLOCKS,
@@ -114,7 +113,10 @@ def observer_vector_field(
     )
 
 
-class AbstractObserver(eqx.Module):
+OBSERVERS: dict[str, type] = {}  # name -> class, filled by subclassing
+
+
+class AbstractObserver(Choice, eqx.Module):
     """A state observer of the closed loop; ``observer.kind`` names it.
 
     Its state is any PyTree; the closed loop integrates it with the plant and reads the estimate
@@ -122,12 +124,7 @@ class AbstractObserver(eqx.Module):
     becomes a valid value of ``observer.kind``.
     """
 
-    name: ClassVar[str]
-
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        if "name" in cls.__dict__:
-            OBSERVERS[cls.name] = cls
+    registry = OBSERVERS
 
     @abc.abstractmethod
     def initial_state(self, X_hat0: Float[Array, "12"], gains: ObserverGains):
@@ -144,9 +141,6 @@ class AbstractObserver(eqx.Module):
     @abc.abstractmethod
     def in_domain(self, state):
         """False where the estimate cannot be used (a divergence)."""
-
-
-OBSERVERS: dict[str, type[AbstractObserver]] = {}
 
 
 class RiccatiObserver(AbstractObserver):

@@ -10,14 +10,13 @@ from __future__ import annotations
 import abc
 import math
 from collections.abc import Callable
-from typing import ClassVar
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..settings import setting
+from ..settings import Choice, setting
 
 
 class ReferenceParams(eqx.Module):
@@ -37,26 +36,21 @@ class ReferenceParams(eqx.Module):
     yaw_rate: Float[Array, ""] = setting(0.0, "constant yaw rate of the moving kinds (rad/s)")
 
 
-class AbstractReference(eqx.Module):
+REFERENCES: dict[str, type] = {}  # name -> class, filled by subclassing
+
+
+class AbstractReference(Choice, eqx.Module):
     r"""A desired trajectory $(\xi_d(t), \psi_d(t))$; ``reference.kind`` names it.
 
     A subclass with a ``name`` is registered in :data:`REFERENCES` and becomes a valid value of
     ``reference.kind``; its derivatives come from JAX.
     """
 
-    name: ClassVar[str]
-
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        if "name" in cls.__dict__:
-            REFERENCES[cls.name] = cls
+    registry = REFERENCES
 
     @abc.abstractmethod
     def __call__(self, t, params: ReferenceParams):
         r"""$(\xi_d(t), \psi_d(t))$."""
-
-
-REFERENCES: dict[str, type[AbstractReference]] = {}
 
 
 class SetPoint(AbstractReference):

@@ -35,32 +35,27 @@ from ..model.plant import (
     plant_vector_field,
 )
 from ..model.reference import REFERENCES, ReferenceParams, reference_derivatives
-from ..settings import setting
+from ..settings import Choice, setting
 from . import metrics as metrics_lib
 from .divergence import divergence_reason, thrust_floor
 from .solvers import SOLVERS, fixed_step_solve
 
+FEEDBACKS: dict[str, type] = {}  # name -> class, filled by subclassing
 
-class AbstractFeedback(eqx.Module):
+
+class AbstractFeedback(Choice, eqx.Module):
     """What the controller acts on; ``controller.feedback`` names it.
 
     A subclass with a ``name`` is registered in :data:`FEEDBACKS`.
     """
 
-    name: ClassVar[str]
     uses_estimate: ClassVar[bool]  # whether the observer's domain matters for divergence
 
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        if "name" in cls.__dict__:
-            FEEDBACKS[cls.name] = cls
+    registry = FEEDBACKS
 
     @abc.abstractmethod
     def controller_input(self, state: ClosedLoopState, observer: AbstractObserver):
         """The state the controller acts on, with the sines and cosines of its attitude."""
-
-
-FEEDBACKS: dict[str, type[AbstractFeedback]] = {}
 
 
 class OutputFeedback(AbstractFeedback):
