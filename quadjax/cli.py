@@ -1,4 +1,4 @@
-"""Command-line interface: ``quadjax run | reproduce | demo``.
+"""Command-line interface: ``quadjax demo | run | reproduce | sweep | plot | validate | bench``.
 
 Bad input ends with one line on stderr, ``quadjax: error: FILE: key: problem``, and exit status 2.
 """
