@@ -9,6 +9,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import jax
+import numpy as np
 import xarray as xr
 
 from .analysis.datasets import (
@@ -243,6 +244,12 @@ def plot(
 
     results = Path(results)
     ds = open_results(results)
+    certificate = summary = None
+    if theorem1:
+        certificate, summary = theorem1_table(results, ds, max(levels))
+        grid = [d for d in ds["diverged"].dims if d != "seed"]
+        certified = np.asarray(certificate["certified"], bool).reshape([ds.sizes[d] for d in grid])
+        ds = ds.assign(certified=(grid, certified))  # outlined on the success heatmaps
     figures_dir = results / "figures"
     paths = plot_cells(ds, figures_dir, x, y, metric, where, levels, confidence, fmt, **thresholds)
     pngs = (
@@ -262,11 +269,8 @@ def plot(
         axes = stem.split("_by_", 1)[1].split("_x_")
         table = cell_table(ds, axes, where, metric, confidence, levels, **thresholds)
         captions.append((path, describe(table, quantity)))
-    table = summary = None
-    if theorem1:
-        table, summary = theorem1_table(results, ds, max(levels))
-    report = write_report(ds, results / "report.html", captions, table, summary)
-    return {"figures": paths, "report": report, "theorem1": table}
+    report = write_report(ds, results / "report.html", captions, certificate, summary)
+    return {"figures": paths, "report": report, "theorem1": certificate}
 
 
 def theorem1_table(results: Path, ds: xr.Dataset, level: float = 0.9):

@@ -103,6 +103,26 @@ def best_theta_figure(frame, slopes, path):
     figure.savefig(path, dpi=120)
 
 
+def best_theta_on_heatmap(results, frame, path):
+    """The success heatmap over (Theta, noise) with the best Theta of each noise level and the
+    range of Thetas whose interval overlaps it."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from quadjax.analysis.cells import cell_table
+    from quadjax.plotting.heatmaps import heatmap_figure
+
+    table = cell_table(results, ["observer.theta", "sensor.noise_std"])
+    figure = heatmap_figure(results, table, "success")
+    axes = figure.axes[0]
+    noise = frame["sensor.noise_std"].to_numpy()
+    axes.hlines(noise, frame["theta_range_low"], frame["theta_range_high"], colors="red",
+                linewidth=2, label="Θ whose success interval overlaps the best")  # fmt: skip
+    axes.plot(frame["best_theta"], noise, "r*", markersize=14, label="best Θ at this noise level")
+    axes.legend(fontsize="x-small", loc="upper right")
+    FigureCanvasAgg(figure)
+    figure.savefig(path, dpi=120)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", default=list(STUDIES))
@@ -127,6 +147,11 @@ def main(argv=None):
             frame, slope = best_theta(results)
             frame.to_csv(out / "best_theta.csv", index=False)
             best_theta_figure(frame, slope, out / "best_theta.png")
+            best_theta_on_heatmap(
+                results,
+                frame,
+                out / "figures" / "success_by_observer.theta_x_sensor.noise_std_best_theta.png",
+            )
             print(frame.round(3).to_string(index=False))
             for column, value in slope.items():
                 print(f"  slope of log({column}) against log(noise): {value:.3f}")

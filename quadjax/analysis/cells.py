@@ -130,6 +130,7 @@ class CellTable:
             [c for c in frame.columns if c.startswith(f"{self.metric}_")] if self.metric else []
         )
         columns += [f"label_{level:g}" for level in self.levels]
+        columns += ["certified"] if "certified" in frame else []
         return pd.DataFrame({c: frame[c] for c in columns})
 
     def subtitle(self) -> str:
@@ -191,6 +192,9 @@ def cell_table(
                 cells[f"{metric}_q{q}"] = quantile.drop_vars("quantile")
     for level in levels:
         cells[f"label_{level:g}"] = (successes.dims, label_cells(low, high, level))
+    if "certified" in ds:  # Theorem 1 (grid points): a cell is certified if all it pools are
+        certified = ds["certified"].astype(bool)
+        cells["certified"] = certified.stack(points=pooled).all("points") if pooled else certified
     cells = cells.transpose(*dims)
     drop = [
         c

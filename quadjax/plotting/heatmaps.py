@@ -143,6 +143,16 @@ def heatmap_figure(ds: xr.Dataset, table: CellTable, quantity: str) -> Figure:
             contours = axes.contour(x, y, rate, levels=sorted(table.levels), colors="white",
                                     linewidths=1.2, linestyles="--")  # fmt: skip
             axes.clabel(contours, fmt=lambda v: f"{v:g}", fontsize=8)
+        if "certified" in table.cells:
+            certified = table.cells["certified"].values
+            for i, j in zip(*np.nonzero(certified)):
+                axes.add_patch(Rectangle(
+                    (x_edges[i], y_edges[j]), x_edges[i + 1] - x_edges[i], y_edges[j + 1] - y_edges[j],
+                    fill=False, edgecolor="black", linewidth=2.5,
+                ))  # fmt: skip
+            share = f"{int(certified.sum())} of {certified.size} cells"
+            axes.annotate(f"outlined in black: certified by Theorem 1 ({share})", (0, -0.21),
+                          xycoords="axes fraction", fontsize=7)  # fmt: skip
         undecided_note = (
             f"hatched: {table.confidence:.0%} interval straddles a level "
             f"({', '.join(f'{v:g}' for v in table.levels)}); dashed: contours at the levels"

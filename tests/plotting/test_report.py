@@ -68,6 +68,8 @@ def test_plot_writes_every_figure_its_csv_theorem1_and_the_report(results):
     ]
     assert len(theorem) == 6
     np.testing.assert_allclose(theorem["success_rate"], expected)
+    # the certified points are outlined on the success heatmap: its CSV carries them
+    np.testing.assert_array_equal(frame["certified"], theorem["certified"])
     html = (results / "report.html").read_text()
     assert html.count("<img ") == 12 and "data:image/png;base64," in html
     assert "Theorem 1 certifies" in html and "Divergence reasons" in html
