@@ -158,7 +158,9 @@ def open_output(
         unexpected = [
             p.name
             for p in out.iterdir()
-            if not p.name.startswith(".") and not p.name.startswith("timing-")
+            if not p.name.startswith(".")
+            and not p.name.startswith("timing-")
+            and p.name not in OWNED_ENTRIES  # e.g. the shipped figures and CSVs of a study
         ]
         if unexpected and not force:
             raise StoreError(
