@@ -251,24 +251,12 @@ def plot(
         certified = np.asarray(certificate["certified"], bool).reshape([ds.sizes[d] for d in grid])
         ds = ds.assign(certified=(grid, certified))  # outlined on the success heatmaps
     figures_dir = results / "figures"
-    paths = plot_cells(ds, figures_dir, x, y, metric, where, levels, confidence, fmt, **thresholds)
-    pngs = (
-        paths
-        if fmt == "png"
-        else plot_cells(
-            ds, figures_dir, x, y, metric, where, levels, confidence, "png", **thresholds
-        )
-    )  # the report embeds PNGs
-    captions = []
-    from .analysis.cells import cell_table
-
-    for path in pngs:
-        stem = path.stem
-        quantity = next(q for q in ("success", "diverged", "median", "p95")
-                        if stem.startswith(q) or f"_{q}_by_" in stem)  # fmt: skip
-        axes = stem.split("_by_", 1)[1].split("_x_")
-        table = cell_table(ds, axes, where, metric, confidence, levels, **thresholds)
-        captions.append((path, describe(table, quantity)))
+    made = plot_cells(ds, figures_dir, x, y, metric, where, levels, confidence, fmt,
+                      also=["png"], with_tables=True, **thresholds)  # fmt: skip
+    paths = [path for path, _, _ in made]
+    captions = [
+        (path.with_suffix(".png"), describe(table, quantity)) for path, table, quantity in made
+    ]
     report = write_report(ds, results / "report.html", captions, certificate, summary)
     return {"figures": paths, "report": report, "theorem1": certificate}
 

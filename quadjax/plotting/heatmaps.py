@@ -199,6 +199,8 @@ def plot_cells(
     confidence: float = 0.95,
     fmt: str = "png",
     quantities: Sequence[str] | None = None,
+    also: Sequence[str] = (),
+    with_tables: bool = False,
     **thresholds,
 ) -> list[Path]:
     """Write heatmaps (two axes) or line plots (one axis) of a sweep, each with its CSV.
@@ -215,12 +217,16 @@ def plot_cells(
     - ``fmt``: ``png``, ``svg`` or ``pdf``.
     - ``quantities``: among ``success``, ``diverged``, ``median``, ``p95`` (default: success,
       diverged, and the two quantiles when a metric is given).
+    - ``also``: other formats to write each figure in as well (the report embeds PNGs).
+    - ``with_tables``: return ``(path, CellTable, quantity)`` triples instead of paths.
     - ``**thresholds``: success thresholds overriding the dataset's.
 
-    **Returns:** the written figure paths; each ``NAME.FMT`` has ``NAME.csv`` beside it.
+    **Returns:** the written figure paths (in ``fmt``); each ``NAME.FMT`` has ``NAME.csv``
+    beside it.
     """
-    if fmt not in ("png", "svg", "pdf"):
-        raise ValueError(f"format {fmt!r}: expected png, svg or pdf")
+    for ext in (fmt, *also):
+        if ext not in ("png", "svg", "pdf"):
+            raise ValueError(f"format {ext!r}: expected png, svg or pdf")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     fixed = {dim_of(ds, axis) for axis in (where or {})}
@@ -235,16 +241,17 @@ def plot_cells(
         groups = [[x, y]]
     if quantities is None:
         quantities = ["success", "diverged"] + (["median", "p95"] if metric else [])
-    paths = []
+    written = []
     for axes in groups:
         table = cell_table(ds, axes, where, metric, confidence, levels, **thresholds)
         for quantity in quantities:
             draw = heatmap_figure if len(axes) == 2 else line_figure
             figure = draw(ds, table, quantity)
             name = figure_name(quantity, table.axes, metric)
-            path = out_dir / f"{name}.{fmt}"
+            paths = [out_dir / f"{name}.{ext}" for ext in dict.fromkeys([fmt, *also])]
             FigureCanvasAgg(figure)
-            figure.savefig(path, dpi=DPI)
+            for path in paths:
+                figure.savefig(path, dpi=DPI)
             table.to_dataframe().to_csv(out_dir / f"{name}.csv", index=False)
-            paths.append(path)
-    return paths
+            written.append((paths[0], table, quantity))
+    return written if with_tables else [path for path, _, _ in written]
