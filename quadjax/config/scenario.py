@@ -396,11 +396,6 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> 
     return Scenario.from_yaml(path, overrides)
 
 
-def validate_scenario(data: Any, source: str) -> Scenario:
-    """Validate a parsed scenario mapping (nested keys), raising a one-line ConfigError."""
-    return Scenario.from_mapping(data, source)
-
-
 def key_reference() -> str:
     """Every scenario key with its default and meaning, as a Markdown table (docs/keys.md)."""
     static: dict[str, set] = {}
