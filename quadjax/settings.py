@@ -86,3 +86,12 @@ class Choice:
         super().__init_subclass__(**kwargs)
         if "name" in cls.__dict__:
             cls.registry[cls.name] = cls
+
+    @classmethod
+    def named(cls, name: str):
+        """An instance of the choice registered as ``name``; ``ValueError`` lists the valid ones."""
+        try:
+            return cls.registry[name]()
+        except KeyError:
+            valid = ", ".join(cls.registry)
+            raise ValueError(f"unknown {cls.__name__} {name!r}; valid: {valid}") from None

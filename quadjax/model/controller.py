@@ -98,11 +98,7 @@ class Saturation(AbstractSwitching):
 
 def switching_function(sigma, k0, kind: str):
     r"""$\mathrm{sw}(\sigma)$ of the law named ``kind`` (a key of :data:`SWITCHING_LAWS`)."""
-    try:
-        law = SWITCHING_LAWS[kind]
-    except KeyError:
-        raise ValueError(f"unknown switching function {kind!r}") from None
-    return law()(sigma, k0)
+    return AbstractSwitching.named(kind)(sigma, k0)
 
 
 def thrust_direction_partials(att: Attitude):

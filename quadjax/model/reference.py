@@ -86,11 +86,7 @@ class FigureEight(AbstractReference):
 
 def reference_position_yaw(t, params: ReferenceParams, kind: str):
     r"""$(\xi_d(t), \psi_d(t))$ of the reference named ``kind`` (a key of :data:`REFERENCES`)."""
-    try:
-        reference = REFERENCES[kind]
-    except KeyError:
-        raise ValueError(f"unknown reference kind {kind!r}") from None
-    return reference()(t, params)
+    return AbstractReference.named(kind)(t, params)
 
 
 def time_derivatives(f: Callable, t, order: int):

@@ -138,11 +138,11 @@ class SimSpec:
 
     @property
     def observer_kind(self) -> AbstractObserver:
-        return OBSERVERS[self.observer]()
+        return AbstractObserver.named(self.observer)
 
     @property
     def feedback_law(self) -> AbstractFeedback:
-        return FEEDBACKS[self.feedback]()
+        return AbstractFeedback.named(self.feedback)
 
 
 class ClosedLoopParams(eqx.Module):
