@@ -41,6 +41,7 @@ _EXPORTS = {
     "simulate_batch": "simulation.closed_loop",
     "success": "analysis.success",
     "sweep": "api",
+    "tune": "api",
 }
 __all__ = sorted(_EXPORTS)
 

@@ -21,6 +21,7 @@ from .analysis.datasets import (
 from .analysis.success import NOISE_VARIABLE, success
 from .config.scenario import Scenario
 from .config.study import Study, load_study
+from .engine.kernel import FLAG_VARIABLES
 from .engine.runner import run_sweep
 from .engine.store import FORMAT_VERSION
 from .runtime import precision
@@ -71,7 +72,8 @@ def run(
         params, jax.random.key(scenario.seed), scenario.spec(save_trajectory=True)
     )
     result = jax.device_get(jax.block_until_ready(result))
-    outcomes = dict(result.metrics)
+    stored = {*metric_units(), *FLAG_VARIABLES}  # not the tuning cost terms
+    outcomes = {name: value for name, value in result.metrics.items() if name in stored}
     outcomes[NOISE_VARIABLE] = params.noise_std
     ds = trajectory_dataset(
         jax.tree.map(lambda leaf: leaf[None], result.trajectory),
@@ -298,3 +300,36 @@ def theorem1_table(results: Path, ds: xr.Dataset, level: float = 0.9):
         f"{failed_quiet} without."
     )
     return table, summary
+
+
+def tune(
+    tuning: Mapping | str | Path,
+    out: str | Path | None = None,
+    overrides: list[str] = (),
+    force: bool = False,
+    progress: bool | None = False,
+):
+    """Tune gains as ``quadjax tune`` does, and return the run's result.
+
+    **Arguments:**
+
+    - ``tuning``: the path of a tuning file, or a mapping in its form (``free``, ``objective``,
+      ``train``, ...; its ``base`` is relative to the working directory).
+    - ``out``: the output folder (default ``results/<name>``); an interrupted call resumes
+      from its checkpoints.
+    - ``overrides``: ``key=value`` strings, as ``--set`` (``steps=20``, ``train.n_seeds=256``).
+    - ``force``: start over in a folder that holds another tuning run.
+
+    **Returns:**
+
+    A :class:`quadjax.tuning.optimize.TuneResult`: ``runs`` (each method's history, best point
+    and wall time), ``table`` (the held-out test rows: paper, start, tuned) and ``files``
+    (``tuned.yaml``, ``history.csv``, ``heldout.csv``, ``learning_curves.png``,
+    ``report.html``). ``Scenario.from_yaml(result.out / "tuned.yaml")`` is the tuned scenario.
+    """
+    from .tuning.config import load_tuning
+    from .tuning.optimize import tune as run_tuning
+
+    tuning = load_tuning(tuning, list(overrides))
+    out = Path(out) if out is not None else Path("results") / tuning.config.name
+    return run_tuning(tuning, out, force=force, progress=progress)

@@ -1,4 +1,4 @@
-"""Command-line interface: ``quadjax demo | run | reproduce | sweep | plot | validate | bench``.
+"""Command-line interface: ``quadjax demo | run | reproduce | sweep | tune | plot | validate | bench``.
 
 Bad input ends with one line on stderr, ``quadjax: error: FILE: key: problem``, and exit status 2.
 """
@@ -205,6 +205,53 @@ def sweep(
         typer.echo(f"wrote {report.dataset_path}, {out}/summary.csv, {out}/study.yaml")
 
 
+@app.command()
+def tune(
+    tuning: Annotated[Path, typer.Argument(help="Tuning YAML file.")],
+    set_: SetOption = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Output folder (default results/<name>).")
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Start over in a folder holding another run.")
+    ] = False,
+) -> None:
+    """Tune gains (optax through the solve, or CMA-ES); resume from OUT's checkpoints."""
+    from .config.files import ConfigError
+    from .tuning.config import load_tuning
+
+    try:
+        spec = load_tuning(tuning, set_ or [])
+    except ConfigError as exc:
+        _fail(str(exc))
+    from .tuning.optimize import TuneError
+    from .tuning.optimize import tune as run_tuning
+    from .tuning.report import summary_lines
+
+    out = out or Path("results") / spec.config.name
+    try:
+        result = run_tuning(spec, out, force=force, progress=None)
+    except TuneError as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        typer.echo(
+            f"quadjax: interrupted; checkpoints are kept in {out}/checkpoints, "
+            "rerun the same command to resume",
+            err=True,
+        )
+        raise typer.Exit(130) from None
+    for method, run in result.runs.items():
+        typer.echo(
+            f"{method}: {run.step} steps, {run.trajectories} training trajectories, "
+            f"best validation cost {run.best_validation:.4g} (step {run.best_step}), "
+            f"{run.wall_s:.1f} s" + (", stopped early" if run.stopped_early else "")
+        )
+    typer.echo(f"held-out test set ({spec.config.test.n_seeds} seeds):")
+    for line in summary_lines(result):
+        typer.echo(line)
+    typer.echo(f"  wrote {out}/tuned.yaml, history.csv, heldout.csv, report.html")
+
+
 def _start_distributed(coordinator, num_processes, process_id) -> None:
     import jax
 
@@ -263,19 +310,26 @@ def plot(
 
 @app.command()
 def validate(
-    path: Annotated[Path, typer.Argument(help="Study or scenario YAML file.")],
+    path: Annotated[Path, typer.Argument(help="Study, tuning or scenario YAML file.")],
     set_: SetOption = None,
 ) -> None:
-    """Check a study (or scenario) file without running it."""
+    """Check a study, tuning or scenario file without running it."""
     from .config.files import ConfigError, read_yaml
     from .config.scenario import load_scenario
     from .config.study import StudyConfig, load_study
+    from .tuning.config import load_tuning
 
     try:
         data = read_yaml(path)
         study_only = set(StudyConfig.model_fields) - {"seed", "metrics"}
         is_study = isinstance(data, dict) and bool(set(data) & study_only)
-        if is_study:
+        if isinstance(data, dict) and "free" in data:
+            spec = load_tuning(path, set_ or [])
+            typer.echo(
+                f"{path}: ok: tuning {spec.config.name!r}, {spec.gains.size} free values "
+                f"({', '.join(g.key for g in spec.gains.free)}), {' and '.join(spec.config.methods)}"
+            )
+        elif is_study:
             spec = load_study(path, set_ or [])
             shape = " x ".join(f"{d.name}[{d.size}]" for d in spec.dimensions) or "1 point"
             typer.echo(

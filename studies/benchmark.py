@@ -272,27 +272,121 @@ def float32_mode(batch=64):
     return result
 
 
-def gradient_time(batch=64):
-    import equinox as eqx
+GRADIENT_SCRIPT = """
+import json, resource, sys, time
+start = time.perf_counter()
+import jax, jax.numpy as jnp
+from quadjax.runtime import configure_from_environment
+configure_from_environment()
+from quadjax.tuning.config import load_tuning
+from quadjax.tuning.objective import Cost, Stream, evaluate, seed_block, value_and_gradient
+mode, batch, horizon = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+tuning = load_tuning(sys.argv[4], [f"sim.t_final={horizon}", f"metrics.transient={horizon / 2}"])
+stream = Stream.of(tuning.stream("train"))
+static = dict(gains=tuning.gains, spec=tuning.scenario.spec(),
+              cost=Cost.of(tuning.config.objective, tuning.config.smoothing))
+z = jnp.asarray(tuning.gains.coordinates(tuning.start_values()))
+seeds = jnp.asarray(seed_block(0, batch))
+rows = jnp.broadcast_to(z, (batch, z.shape[0]))
+def gradient():
+    return jax.block_until_ready(value_and_gradient(z, seeds, stream, **static, mode=mode)[:2])
+def solve():
+    return jax.block_until_ready(evaluate(rows, seeds, stream, **static)[0])
+t = time.perf_counter(); value, grad = gradient(); first = time.perf_counter() - t
+since_start = time.perf_counter() - start
+repeats = int(sys.argv[5])
+best = min((lambda t0: (gradient(), time.perf_counter() - t0)[1])(time.perf_counter())
+           for _ in range(repeats))
+solve()
+solve_s = min((lambda t0: (solve(), time.perf_counter() - t0)[1])(time.perf_counter())
+              for _ in range(2))
+print(json.dumps({"mode": mode, "batch": batch, "horizon_s": horizon, "first_call_s": first,
+                  "first_gradient_from_start_s": since_start, "gradient_s": best,
+                  "solve_s": solve_s, "ratio": best / solve_s,
+                  "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+                  "value": float(value), "gradient": [float(g) for g in grad]}))
+"""
 
-    _, scenario, spec = paper()
-    keys = jax.random.split(jax.random.key(2), batch)
+TUNE_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "tune_paper.yaml"
 
-    def cost(gains):
-        k_xi, theta = gains
-        s = eqx.tree_at(lambda t: (t.controller.k_xi, t.observer.theta), scenario, (k_xi, theta))
-        return jnp.mean(cl.simulate_batch(broadcast(s, batch), keys, spec).metrics["ise_position"])
 
-    grad = jax.jit(jax.grad(cost))
-    gains = (jnp.asarray(10.0), jnp.asarray(2.0))
-    start = time.perf_counter()
-    jax.block_until_ready(grad(gains))
-    compile_and_first = time.perf_counter() - start
-    seconds = timed(grad, gains)
-    print(
-        f"  gradient over {batch} trajectories: {seconds:.2f} s (first call {compile_and_first:.1f} s)"
+def _gradient_process(mode, batch, horizon, env, repeats=2):
+    proc = subprocess.run(
+        [sys.executable, "-c", GRADIENT_SCRIPT, mode, str(batch), str(horizon), str(TUNE_CONFIG),
+         str(repeats)],
+        env=env, capture_output=True, text=True,
+    )  # fmt: skip
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr[-2000:])
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
+    """The gradient of the tuning objective (configs/tune_paper.yaml's free gains and cost)
+    through the solve, each figure from a fresh process:
+
+    - forward mode (``jax.jacfwd``, the default) and reverse mode (``jax.grad``) over ``batch``
+      ten-second trajectories: time against the forward solve of the same trajectories, first
+      call with an empty compilation cache and with a filled one, peak memory;
+    - the spread of the gradient over ``minibatches`` minibatches of 64 seeds;
+    - its norm against the horizon (64 seeds)."""
+    result = {"batch": batch}
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, QUADJAX_CACHE_DIR=str(Path(tmp) / "cache"))
+        result["forward_cold"] = _gradient_process("forward", batch, 10.0, env)
+        result["forward_warm"] = _gradient_process("forward", batch, 10.0, env)
+        result["reverse"] = _gradient_process("reverse", batch, 10.0, env, repeats=1)
+    for key in ("forward_cold", "forward_warm", "reverse"):
+        r = result[key]
+        print(
+            f"  {key}: gradient {r['gradient_s']:.2f} s = {r['ratio']:.1f}x the solve "
+            f"({r['solve_s']:.2f} s); first call {r['first_call_s']:.1f} s; peak {r['peak_gb']:.2f} GB",
+            flush=True,
+        )
+    forward, reverse = (
+        np.asarray(result["forward_warm"]["gradient"]),
+        np.asarray(result["reverse"]["gradient"]),
     )
-    return {"batch": batch, "seconds": seconds, "first_call_s": compile_and_first}
+    result["forward_reverse_max_rel_diff"] = float(
+        np.max(np.abs(forward - reverse)) / np.max(np.abs(forward))
+    )
+    # Spread over minibatches, in this process (one compilation for all of them).
+    from quadjax.tuning.config import load_tuning
+    from quadjax.tuning.objective import Cost, Stream, seed_block, value_and_gradient
+
+    tuning = load_tuning(TUNE_CONFIG, [*(f"{k}={v}" for k, v in
+                                         (item.split("=") for item in HORIZON))])  # fmt: skip
+    stream = Stream.of(tuning.stream("train"))
+    static = dict(gains=tuning.gains, spec=tuning.scenario.spec(),
+                  cost=Cost.of(tuning.config.objective, tuning.config.smoothing))  # fmt: skip
+    z = jnp.asarray(tuning.gains.coordinates(tuning.start_values()))
+    grads = np.asarray([
+        value_and_gradient(z, jnp.asarray(seed_block(64 * i, 64)), stream, **static)[1]
+        for i in range(minibatches)
+    ])  # fmt: skip
+    mean, std = grads.mean(axis=0), grads.std(axis=0, ddof=1)
+    result["minibatch"] = {
+        "labels": tuning.gains.labels, "mean": mean.tolist(), "std": std.tolist(),
+        "norm_mean": float(np.linalg.norm(mean)),
+        "norm_std_over_minibatches": float(np.std(np.linalg.norm(grads, axis=1), ddof=1)),
+        "relative_std": (std / np.maximum(np.abs(mean), 1e-300)).tolist(),
+    }  # fmt: skip
+    print(f"  64-seed minibatches: |mean gradient| {np.linalg.norm(mean):.3g}, relative std per "
+          f"component {np.round(std / np.abs(mean), 2).tolist()}", flush=True)  # fmt: skip
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, QUADJAX_CACHE_DIR=str(Path(tmp) / "cache"))
+        for horizon in horizons:
+            r = _gradient_process("forward", 64, horizon, env, repeats=1)
+            norm = float(np.linalg.norm(r["gradient"]))
+            rows.append({"horizon_s": horizon, "cost": r["value"], "gradient_norm": norm,
+                         "gradient": r["gradient"]})  # fmt: skip
+            print(
+                f"  horizon {horizon:>5} s: cost {r['value']:.4g}, |gradient| {norm:.4g}",
+                flush=True,
+            )
+    result["horizon"] = rows
+    return result
 
 
 def straightforward_diffrax(batch):
@@ -395,11 +489,33 @@ def markdown(report) -> str:
         lines += ["", f"32-bit floats (`QUADJAX_X64=0`), same solver and step: {f['trajectories_per_s']:.0f} "
                   f"trajectories/s at batch 1024; final-position error against the 64-bit reference: "
                   f"max {f['max_final_position_error_m']:.1e} m, median {f['median_final_position_error_m']:.1e} m."]  # fmt: skip
-    if report.get("gradient"):
-        g = report["gradient"]
-        lines += ["", f"Gradient of the mean tracking cost with respect to (kξ, Θ) through the solve, "
-                  f"{g['batch']} trajectories: {g['seconds']:.2f} s (first call, with compilation, "
-                  f"{g['first_call_s']:.1f} s).", ""]  # fmt: skip
+    if report.get("tuning_gradient"):
+        g = report["tuning_gradient"]
+        fc, fw, rv = g["forward_cold"], g["forward_warm"], g["reverse"]
+        compile_cold = fc["first_call_s"] - fc["gradient_s"]
+        compile_warm = fw["first_call_s"] - fw["gradient_s"]
+        compile_reverse = rv["first_call_s"] - rv["gradient_s"]
+        lines += ["", f"Gradient of the tuning objective (configs/tune_paper.yaml: "
+                  f"{len(g['minibatch']['labels'])} free values, mean ISE cost) over {g['batch']} "
+                  f"ten-second trajectories, each mode in a fresh process. The forward solve of the "
+                  f"same trajectories ran at {g['batch'] / fw['solve_s']:.0f} trajectories/s here. "
+                  "Compilation is the first call less one gradient's time:", "",
+                  "| mode | gradient | forward solve | ratio | compilation, empty cache | "
+                  "compilation, cache filled | peak memory |", "|---|---|---|---|---|---|---|",
+                  f"| forward (`jacfwd`, default) | {fw['gradient_s']:.2f} s | {fw['solve_s']:.2f} s | "
+                  f"{fw['ratio']:.1f}x | {compile_cold:.1f} s | {compile_warm:.1f} s | "
+                  f"{max(fc['peak_gb'], fw['peak_gb']):.2f} GB |",
+                  f"| reverse (`grad`) | {rv['gradient_s']:.2f} s | {rv['solve_s']:.2f} s | "
+                  f"{rv['ratio']:.1f}x | {compile_reverse:.1f} s | | {rv['peak_gb']:.2f} GB |", "",
+                  f"Forward and reverse gradients agree to {g['forward_reverse_max_rel_diff']:.1e} "
+                  "(largest difference over the largest component).", ""]  # fmt: skip
+        mb = g["minibatch"]
+        lines += ["Spread of the gradient over 64-seed minibatches (std / |mean| per component): "
+                  + ", ".join(f"{label} {r:.2f}" for label, r in zip(mb["labels"], mb["relative_std"]))
+                  + ".", "", "| horizon | cost | gradient norm |", "|---|---|---|"]  # fmt: skip
+        lines += [f"| {r['horizon_s']} s | {r['cost']:.4g} | {r['gradient_norm']:.4g} |"
+                  for r in g["horizon"]]  # fmt: skip
+        lines.append("")
     if report.get("baselines") and report.get("throughput"):
         best = max(r["trajectories_per_s"] for r in report["throughput"])
         lines += [
@@ -437,7 +553,9 @@ def main(argv=None):
         ),
         "work_precision": lambda: work_precision(8 if args.quick else 64),
         "float32": lambda: float32_mode(8 if args.quick else 64),
-        "gradient": lambda: gradient_time(8 if args.quick else 64),
+        "tuning_gradient": lambda: (
+            tuning_gradient(16, (1.0, 2.0), 2) if args.quick else tuning_gradient()
+        ),
         "baselines": lambda: baselines(args.quick),
     }
     for name, section in sections.items():

@@ -377,28 +377,7 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
             if key not in config.design.ranges:
                 raise ConfigError(f"{source}: design.log: {key} has no range")
 
-    base: dict = {}
-    if config.base is not None:
-        base_path = Path(config.base)
-        if not base_path.is_absolute():
-            base_path = (Path.cwd() if source == "<study>" else path.parent) / base_path
-            if not base_path.exists() and shipped_config(config.base).exists():
-                base_path = shipped_config(config.base)
-        if not base_path.exists():
-            raise ConfigError(f"{source}: base: no such scenario file {config.base!r}")
-        base_data = read_yaml(base_path) or {}
-        if not isinstance(base_data, dict):
-            raise ConfigError(f"{base_path}: the file must hold a mapping of keys")
-        base = expand_dotted_keys(base_data)
-        validate_mapping(base, str(base_path), Scenario)
-    for key, value in config.scenario.items():
-        base = set_dotted(base, key, value)
-    base = expand_dotted_keys(base)
-    try:
-        validate_mapping(base, source, Scenario)
-    except ConfigError as exc:
-        raise _grid_point_error(exc, source, set()) from None
-
+    base = base_scenario(config.base, config.scenario, path, source)
     dimensions = _dimensions(config, axes, source)
     axis_keys = {k for d in dimensions for k in d.values}
     scenarios, bounds = [], []
@@ -424,6 +403,34 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
         scenarios=scenarios,
         error_bounds=np.asarray(bounds, dtype=float),
     )
+
+
+def base_scenario(base_file: str | None, inline: Mapping, path: Path, source: str) -> dict:
+    """The scenario mapping of a study or tuning file: its ``base`` file (relative to the file,
+    to the working directory for a mapping, or shipped) with the inline ``scenario`` keys over
+    it, validated (errors name the file and ``scenario.KEY``)."""
+    base: dict = {}
+    if base_file is not None:
+        base_path = Path(base_file)
+        if not base_path.is_absolute():
+            base_path = (Path.cwd() if source.startswith("<") else path.parent) / base_path
+            if not base_path.exists() and shipped_config(base_file).exists():
+                base_path = shipped_config(base_file)
+        if not base_path.exists():
+            raise ConfigError(f"{source}: base: no such scenario file {base_file!r}")
+        base_data = read_yaml(base_path) or {}
+        if not isinstance(base_data, dict):
+            raise ConfigError(f"{base_path}: the file must hold a mapping of keys")
+        base = expand_dotted_keys(base_data)
+        validate_mapping(base, str(base_path), Scenario)
+    for key, value in inline.items():
+        base = set_dotted(base, key, value)
+    base = expand_dotted_keys(base)
+    try:
+        validate_mapping(base, source, Scenario)
+    except ConfigError as exc:
+        raise _grid_point_error(exc, source, set()) from None
+    return base
 
 
 def expand_study_mapping(study: Mapping) -> dict:

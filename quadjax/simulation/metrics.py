@@ -60,6 +60,8 @@ class MetricAccumulator(eqx.Module):
     sum_sq_est_velocity: Float[Array, ""]
     iae_position: Float[Array, ""]
     ise_position: Float[Array, ""]
+    ise_yaw: Float[Array, ""]
+    ise_estimation: Float[Array, ""]  # position estimation error
     effort: Float[Array, ""]
     chattering: Float[Array, ""]
     last_outside_position: Float[Array, ""]  # last sample time outside the settling band
@@ -78,7 +80,7 @@ def init(dtype=jnp.float64) -> MetricAccumulator:
     return MetricAccumulator(
         n_window=zero, sum_sq_position_window=zero, sum_sq_yaw_window=zero,
         sum_sq_est_position=zero, sum_sq_est_attitude=zero, sum_sq_est_velocity=zero,
-        iae_position=zero, ise_position=zero, effort=zero, chattering=zero,
+        iae_position=zero, ise_position=zero, ise_yaw=zero, ise_estimation=zero, effort=zero, chattering=zero,
         last_outside_position=zero, last_outside_yaw=zero,
         peak_tilt=zero, peak_thrust=zero, min_thrust=jnp.full((), jnp.inf, dtype),
         peak_torque=zero, final_position_error=zero, final_yaw_error=zero,
@@ -116,6 +118,9 @@ def update(
         ),
         iae_position=acc.iae_position + period * position_error,
         ise_position=acc.ise_position + period * position_error**2,
+        ise_yaw=acc.ise_yaw + period * yaw_error**2,
+        ise_estimation=acc.ise_estimation
+        + period * dot(estimation_error[0:3], estimation_error[0:3]),
         effort=acc.effort + period * ((s.u[0] - s.hover_thrust) ** 2 + dot(s.u[1:], s.u[1:])),
         chattering=acc.chattering + in_window * torque_change,
         last_outside_position=jnp.where(
@@ -157,11 +162,22 @@ SURVIVAL_METRICS = {
     "survival_time": "s",
     "ise_position_survived": "m^2 s",
 }
-"""Finite for every trajectory, diverged or not: a cost signal for tuning.
+"""Finite for every trajectory, diverged or not, and stored by every sweep.
 
 ``survival_time`` is the time of divergence (``t_final`` when none) and
 ``ise_position_survived`` the integral of the squared position error up to it.
 """
+
+COST_TERMS = {
+    "ise_position": "m^2 s",
+    "ise_yaw": "rad^2 s",
+    "control_effort": "N^2 s (thrust about hover) + (N m)^2 s",
+    "chattering": "N m/s (torque total variation per second, final window)",
+    "ise_estimation": "m^2 s (position estimation error)",
+}
+"""Terms of a tuning cost (:mod:`quadjax.tuning`), accumulated up to the divergence time (or
+``t_final``): ``finalize`` returns each as ``NAME_survived``, finite for every trajectory.
+Sweeps store only the :data:`SURVIVAL_METRICS` among them."""
 
 
 def finalize(
@@ -173,7 +189,8 @@ def finalize(
     period: float,
 ) -> dict[str, Array]:
     """Metric values (keys of :data:`METRIC_UNITS`), NaN for a diverged trajectory (invalid),
-    and the :data:`SURVIVAL_METRICS`, finite for every trajectory."""
+    and, finite for every trajectory, ``survival_time`` and each of the :data:`COST_TERMS` as
+    ``NAME_survived``."""
     n = jnp.maximum(acc.n_window, 1.0)
     window_duration = jnp.maximum(t_final - settings.transient, period)
 
@@ -200,7 +217,14 @@ def finalize(
         "control_effort": acc.effort,
         "chattering": acc.chattering / window_duration,
     }
+    survived = {
+        "ise_position": acc.ise_position,
+        "ise_yaw": acc.ise_yaw,
+        "control_effort": acc.effort,
+        "chattering": acc.chattering / window_duration,
+        "ise_estimation": acc.ise_estimation,
+    }
     values = {k: jnp.where(diverged, jnp.nan, v) for k, v in values.items()}
     values["survival_time"] = jnp.where(diverged, divergence_time, t_final)
-    values["ise_position_survived"] = acc.ise_position
+    values.update({f"{name}_survived": survived[name] for name in COST_TERMS})
     return values

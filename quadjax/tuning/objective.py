@@ -1,0 +1,218 @@
+r"""The tuning objective: a risk measure of a tracking cost over noise seeds and initial errors.
+
+Per trajectory the cost is
+
+$$c = J_{\text{cost}} + \sum_j w_j J_j + \rho\,(t_f - t_s),$$
+
+each $J$ integrated up to the survival time $t_s$ (the divergence time, or $t_f$ when the
+trajectory did not diverge: :data:`~quadjax.simulation.metrics.COST_TERMS`), and $\rho$ the
+``divergence_penalty``, a cost per second of horizon lost. A diverged trajectory therefore has a
+finite cost, larger the earlier it diverged. Its derivative with respect to the gains is that of
+the tracking error it accumulated before diverging ($t_s$ is a sample time: piecewise constant);
+the penalty's value is what pushes CMA-ES, and the risk measure's mean, away from divergence.
+
+Over a minibatch of $n$ trajectories the objective is the mean of $c$, its CVaR at level
+$\alpha$ (the mean of the $\lceil \alpha n\rceil$ largest costs) or its $q$-quantile.
+
+The gradient is taken through the fixed-step solve in forward mode (``jax.jacfwd``: one tangent
+per free gain, pushed along with the solve) or reverse mode (``jax.grad`` through the
+checkpointed loop). When the configured switching law is ``sign`` or ``sat``, the gradient is
+taken through ``tanh(k0 sigma)`` instead, with ``k0`` capped at ``smoothing.k0_max`` (the
+derivative of ``sign`` is zero, and a steep boundary layer makes it explosive); every reported
+cost (training CMA-ES, validation, test) uses the configured controller.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..analysis.success import CRITERION_INPUTS
+from ..config.study import Study
+from ..engine.kernel import in_sub_batches
+from ..engine.randomness import draw_trajectory, initial_error_weights
+from ..simulation.closed_loop import ClosedLoopParams, SimSpec, simulate_batch
+from ..simulation.metrics import COST_TERMS
+from .gains import GainMap
+
+SMOOTH_SWITCHING = "tanh"
+NEEDS_SMOOTHING = ("sign", "sat")
+
+
+def aggregate(costs, risk) -> jax.Array:
+    """The risk measure of a batch of costs: ``"mean"``, ``("cvar", alpha)`` or ``("quantile", q)``."""
+    kind, level = risk
+    if kind == "mean":
+        return jnp.mean(costs)
+    if kind == "cvar":
+        worst = max(1, math.ceil(level * costs.shape[0]))
+        return jnp.mean(jnp.sort(costs)[-worst:])
+    return jnp.quantile(costs, level)
+
+
+def gradient_spec(spec: SimSpec) -> SimSpec:
+    """The spec the gradient is taken through: ``sign``/``sat`` smoothed to ``tanh``."""
+    if spec.switching in NEEDS_SMOOTHING:
+        return dataclasses.replace(spec, switching=SMOOTH_SWITCHING)
+    return spec
+
+
+OUTCOMES = (
+    *(f"{term}_survived" for term in COST_TERMS),
+    "survival_time",
+    *CRITERION_INPUTS,
+    "divergence_reason",
+)
+
+
+# Trajectories per sub-batch (None: the engine's default) for evaluations and for gradients.
+SUB_BATCH = {False: None, True: None}
+
+
+@dataclasses.dataclass(frozen=True)
+class Cost:
+    """The objective's static settings (hashable: a static argument of the compiled functions)."""
+
+    cost: str = "ise_position"
+    weights: tuple[tuple[str, float], ...] = ()
+    divergence_penalty: float = 20.0
+    risk: tuple[str, float | None] = ("mean", None)
+    k0_max: float = 20.0  # cap of k0 in the smoothed gradient
+
+    @classmethod
+    def of(cls, objective, smoothing) -> Cost:
+        """From a tuning file's ``objective`` and ``smoothing`` sections."""
+        return cls(
+            cost=objective.cost,
+            weights=tuple(sorted(objective.weights.items())),
+            divergence_penalty=objective.divergence_penalty,
+            risk=objective.risk_measure,
+            k0_max=smoothing.k0_max,
+        )
+
+
+class Stream(eqx.Module):
+    """A seed stream's numeric inputs (traced: validation and test share one compilation)."""
+
+    params: ClosedLoopParams  # the scenario's, one trajectory (no batch axis)
+    error_bounds: jax.Array  # (2,): initial-error magnitude drawn in [lo, hi]
+    error_weights: jax.Array  # (12,)
+    key: jax.Array  # the stream's key: its seed
+    randomize_error: bool = eqx.field(static=True)
+
+    @classmethod
+    def of(cls, study: Study) -> Stream:
+        return cls(
+            params=study.scenarios[0].params(),
+            error_bounds=jnp.asarray(study.error_bounds[0]),
+            error_weights=jnp.asarray(initial_error_weights(study), float),
+            key=jax.random.key(study.config.seed),
+            randomize_error=study.config.initial_error is not None,
+        )
+
+
+def trajectory_cost(metrics: dict, cost: Cost, t_final: float):
+    """The cost $c$ of each trajectory (module docstring) from its survived cost terms."""
+    value = metrics[f"{cost.cost}_survived"]
+    for term, weight in cost.weights:
+        if weight:
+            value = value + weight * metrics[f"{term}_survived"]
+    return value + cost.divergence_penalty * (t_final - metrics["survival_time"])
+
+
+def _outcomes(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost: Cost, smooth):
+    """One trajectory per row of ``z`` (n, size) with its seed index, split over the devices and
+    run in sub-batches: ``{name: (n,)}`` of :data:`OUTCOMES`."""
+    params0 = stream.params
+    if smooth and spec.switching in NEEDS_SMOOTHING:
+        spec = gradient_spec(spec)
+        k0 = jnp.minimum(params0.controller.k0, cost.k0_max)
+        params0 = eqx.tree_at(lambda p: p.controller.k0, params0, k0)
+
+    def outcomes(z, seed_index):
+        params = jax.vmap(lambda row: gains.apply(params0, row))(z)
+        params, keys = jax.vmap(
+            lambda p, i: draw_trajectory(
+                p, stream.error_bounds, i, stream.key, stream.error_weights,
+                stream.randomize_error,
+            )
+        )(params, seed_index)  # fmt: skip
+        metrics = simulate_batch(params, keys, spec).metrics
+        return {name: metrics[name] for name in OUTCOMES}
+
+    return over_devices(in_sub_batches(outcomes, SUB_BATCH.get(smooth)))(z, seed_index)
+
+
+def objective(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost: Cost):
+    """``(value, outcomes)``: the risk measure of the cost of gains ``z`` over the trajectories
+    ``seed_index``, through the smoothed gradient spec."""
+    rows = jnp.broadcast_to(z, (seed_index.shape[0], z.shape[0]))
+    out = _outcomes(rows, seed_index, stream, gains, spec, cost, smooth=True)
+    return aggregate(trajectory_cost(out, cost, spec.t_final), cost.risk), out
+
+
+@functools.partial(jax.jit, static_argnames=("gains", "spec", "cost", "mode"))
+def value_and_gradient(z, seed_index, stream: Stream, *, gains, spec, cost, mode="forward"):
+    """``(value, gradient, outcomes)`` of :func:`objective` in forward or reverse mode."""
+    if mode == "forward":
+        gradient, (value, out) = jax.jacfwd(
+            lambda z_: (lambda v, o: (v, (v, o)))(
+                *objective(z_, seed_index, stream, gains, spec, cost)
+            ),
+            has_aux=True,
+        )(z)
+    elif mode == "reverse":
+        (value, out), gradient = jax.value_and_grad(objective, has_aux=True)(
+            z, seed_index, stream, gains, spec, cost
+        )
+    else:
+        raise ValueError(f"gradient mode must be 'forward' or 'reverse', not {mode!r}")
+    return value, gradient, out
+
+
+@functools.partial(jax.jit, static_argnames=("gains", "spec", "cost"))
+def evaluate(z_rows, seed_index, stream: Stream, *, gains, spec, cost):
+    """``(costs, outcomes)`` with the configured controller, one trajectory per row of
+    ``z_rows`` (candidates x seeds, flattened by the caller)."""
+    out = _outcomes(z_rows, seed_index, stream, gains, spec, cost, smooth=False)
+    return trajectory_cost(out, cost, spec.t_final), out
+
+
+def over_devices(fn: Callable) -> Callable:
+    """``fn`` over a batch (leading axis of every argument), split over the local devices with
+    ``shard_map`` (padded to a multiple of their number by repeating the last row)."""
+    devices = jax.local_devices()
+    if len(devices) == 1:
+        return fn
+    from jax.sharding import Mesh, PartitionSpec
+
+    mesh = Mesh(np.asarray(devices), ("batch",))
+    sharded = jax.shard_map(
+        fn,
+        mesh=mesh,
+        in_specs=PartitionSpec("batch"),
+        out_specs=PartitionSpec("batch"),
+        check_vma=False,  # the loop carries start unvarying (scan-vma); each shard is independent
+    )
+
+    def batched(*args):
+        n = jax.tree.leaves(args)[0].shape[0]
+        pad = -n % len(devices)
+        if pad:
+            args = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), args)
+        out = sharded(*args)
+        return jax.tree.map(lambda a: a[:n], out)
+
+    return batched
+
+
+def seed_block(start: int, n: int) -> np.ndarray:
+    """Seed indices ``start .. start + n - 1`` (a minibatch or a held-out set)."""
+    return np.arange(start, start + n, dtype=np.int64)

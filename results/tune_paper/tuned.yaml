@@ -1,0 +1,107 @@
+# Gains tuned by adam from tune_paper (validation cost 17.9371 at step 150).
+# A scenario file: quadjax run tuned.yaml, or base: tuned.yaml in a study.
+seed: 0
+plant:
+  g: 9.81
+  m: 0.56
+  d: 0.21
+  Ix: 0.0142
+  Iy: 0.0142
+  Iz: 0.0284
+  b: 2.98e-06
+  kappa: 1.14e-07
+model:
+  g: null
+  m: null
+  d: null
+  Ix: null
+  Iy: null
+  Iz: null
+  b: null
+  kappa: null
+disturbance:
+  force_x: 0.0
+  force_y: 0.0
+  force_z: 0.0
+  torque_phi: 0.0
+  torque_theta: 0.0
+  torque_psi: 0.0
+observer:
+  theta: 2.1531828978177683
+  S0: 1.0
+  kind: riccati
+controller:
+  poles_xi:
+  - -2.8014600341203035
+  - -2.8014600341203035
+  - -2.801460034120304
+  pole_psi: -7.826901281086821
+  lambda_xi: null
+  lambda_psi: null
+  k_xi: 99.23161463584985
+  k_psi: 98.02239454175681
+  k0: 10.0
+  switching: tanh
+  feedback: output
+reference:
+  position:
+  - 2.0
+  - 2.0
+  - 3.0
+  yaw: 0.7853981633974483
+  radius: 1.0
+  angular_rate: 0.5
+  climb_rate: 0.1
+  yaw_rate: 0.0
+  kind: setpoint
+sensor:
+  noise_std: 0.2
+  rate_hz: 100.0
+  sample_and_hold: false
+initial:
+  X0:
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  X_hat0:
+  - 0.2
+  - 0.2
+  - 0.2
+  - 0.2
+  - 0.2
+  - 0.2
+  - 0.1
+  - 0.1
+  - 0.4
+  - 0.2
+  - 0.2
+  - 0.5
+sim:
+  t_final: 10.0
+  dt: 0.0025
+  solver: rk4
+  rtol: null
+  atol: null
+metrics:
+  transient: 5.0
+  position_band: 0.1
+  yaw_band: 0.05
+  tilt_limit: 1.3962634015954636
+  thrust_min_fraction: 0.01
+  state_bound: 1000000.0
+  position_tol: 0.05
+  position_noise_factor: 0.5
+  yaw_tol: 0.02
+  yaw_noise_factor: 0.25
+  estimation_tol: 0.05
+  estimation_noise_factor: 0.75
+  tilt_max: 1.0471975511965976

@@ -1,0 +1,158 @@
+"""Tuning end to end: both methods lower the cost, a killed run resumes to the same result, and
+tuned.yaml is a scenario that quadjax run and quadjax sweep accept."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+import quadjax
+from quadjax.tuning.config import load_tuning
+from quadjax.tuning.objective import Cost, Stream, evaluate, seed_block
+
+# Euler steps and a 1 s horizon keep the programs small; validation, test and a CMA-ES
+# generation (4 candidates x 8 seeds) all evaluate 32 trajectories: one compilation.
+TUNING = """\
+name: small
+base: paper.yaml
+scenario: {sim.t_final: 1.0, metrics.transient: 0.5, sim.solver: euler, sim.dt: 0.01}
+initial_error: {magnitude: {uniform: [0, 0.5]}}
+free:
+  observer.theta: [0.5, 8]
+  controller.k_xi: [1, 100]
+  controller.poles_xi: [-8, -0.25]
+  controller.pole_psi: [-8, -0.25]
+train: {n_seeds: 8}
+validation: {n_seeds: 32, every: 2}
+test: {n_seeds: 32}
+optimizer: {learning_rate: 0.1}
+baseline: cmaes
+cmaes: {population: 4}
+steps: 12
+checkpoint_every: 2
+"""
+
+
+@pytest.fixture(scope="module")
+def tuned(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("tune")
+    (folder / "small.yaml").write_text(TUNING)
+    return folder, quadjax.tune(folder / "small.yaml", out=folder / "out")
+
+
+@pytest.mark.slow
+def test_both_methods_lower_the_training_and_validation_cost(tuned):
+    _, result = tuned
+    tuning = result.tuning
+    stream = Stream.of(tuning.stream("train"))
+    static = dict(gains=tuning.gains, spec=tuning.scenario.spec(),
+                  cost=Cost.of(tuning.config.objective, tuning.config.smoothing))  # fmt: skip
+    seeds = jnp.asarray(seed_block(0, 32))  # the first four training minibatches
+
+    def training_cost(z):
+        rows = jnp.broadcast_to(jnp.asarray(z), (32, tuning.gains.size))
+        return float(jnp.mean(evaluate(rows, seeds, stream, **static)[0]))
+
+    start = tuning.gains.coordinates(tuning.start_values())
+    for method, run in result.runs.items():
+        valid = [
+            row["validation_cost"] for row in run.history if row["validation_cost"] is not None
+        ]
+        assert run.best_validation < valid[0], method
+        assert training_cost(run.best_z) < training_cost(start), method
+        assert run.skipped == 0
+    assert result.runs["adam"].trajectories == 12 * 8
+    assert result.runs["cmaes"].trajectories <= 12 * 8  # the same budget
+    rows = {row["gains"]: row for row in result.table}
+    assert set(rows) == {"paper", "start", "tuned (adam)", "tuned (cmaes)"}
+    assert rows["tuned (adam)"]["mean_cost"] < rows["paper"]["mean_cost"]
+
+
+@pytest.mark.slow
+def test_outputs_and_tuned_yaml_round_trip_through_run_and_sweep(tuned, tmp_path):
+    folder, result = tuned
+    out = folder / "out"
+    history = pd.read_csv(out / "history.csv")
+    assert {"method", "step", "trajectories", "train_cost", "validation_cost", "gradient_norm",
+            "observer.theta", "controller.poles_xi[2]"} <= set(history.columns)  # fmt: skip
+    assert "<img" in (out / "report.html").read_text()
+    tuned_values = result.tuning.gains.values(jnp.asarray(result.runs["adam"].best_z))
+    scenario = quadjax.Scenario.from_yaml(out / "tuned.yaml")
+    assert scenario.observer.theta == pytest.approx(float(tuned_values["observer.theta"][0]))
+    assert scenario.controller.poles_xi == pytest.approx(
+        np.asarray(tuned_values["controller.poles_xi"]).tolist()
+    )
+    env = {**os.environ, "QUADJAX_CPU_DEVICES": "1"}
+    run = subprocess.run(
+        [sys.executable, "-m", "quadjax", "run", str(out / "tuned.yaml"), "--out", str(tmp_path / "run")],
+        capture_output=True, text=True, env=env,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    study = tmp_path / "study.yaml"
+    study.write_text(yaml.safe_dump({
+        "name": "around-tuned", "base": str(out / "tuned.yaml"),
+        "axes": {"sensor.noise_std": [0.1, 0.2]}, "n_seeds": 2,
+    }))  # fmt: skip
+    sweep = subprocess.run(
+        [sys.executable, "-m", "quadjax", "sweep", str(study), "--out", str(tmp_path / "sweep")],
+        capture_output=True, text=True, env=env,
+    )  # fmt: skip
+    assert sweep.returncode == 0, sweep.stderr
+    ds = quadjax.open_results(tmp_path / "sweep")
+    assert ds.sizes["seed"] == 2
+    swept = yaml.safe_load(ds.attrs["study"])["scenario"]
+    assert swept["observer"]["theta"] == scenario.observer.theta
+    assert swept["controller"]["poles_xi"] == scenario.controller.poles_xi
+
+
+@pytest.mark.slow
+def test_a_killed_run_resumes_to_the_uninterrupted_result(tuned, tmp_path):
+    folder, _ = tuned
+    out = tmp_path / "killed"
+    command = [
+        sys.executable,
+        "-m",
+        "quadjax",
+        "tune",
+        str(folder / "small.yaml"),
+        "--out",
+        str(out),
+    ]
+    # The resumed process finds the killed one's compiled programs in the shared cache.
+    env = {**os.environ, "QUADJAX_CPU_DEVICES": "1", "QUADJAX_CACHE_DIR": str(tmp_path / "cache")}
+    proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    checkpoint = out / "checkpoints" / "adam.pkl"
+    deadline = time.monotonic() + 300
+    while not checkpoint.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert checkpoint.exists() and not (out / "tuned.yaml").exists(), "not killed mid-run"
+    done = subprocess.run(command, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    resumed = pd.read_csv(out / "history.csv")
+    uninterrupted = pd.read_csv(folder / "out" / "history.csv")
+    pd.testing.assert_frame_equal(resumed, uninterrupted)
+    assert (out / "tuned.yaml").read_text() == (folder / "out" / "tuned.yaml").read_text()
+    assert (out / "heldout.csv").read_text() == (folder / "out" / "heldout.csv").read_text()
+
+
+def test_a_folder_of_another_tuning_run_is_refused(tuned, tmp_path):
+    folder, _ = tuned
+    other = tmp_path / "other.yaml"
+    other.write_text(TUNING.replace("steps: 12", "steps: 13"))
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadjax", "tune", str(other), "--out", str(folder / "out")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert "holds another tuning run" in proc.stderr and "--force" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert load_tuning(folder / "out" / "tune.yaml").config.steps == 12
