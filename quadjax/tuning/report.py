@@ -32,7 +32,9 @@ def cost_label(config) -> str:
     objective = config.objective
     terms = [objective.cost, *(f"{w:g} {t}" for t, w in objective.weights.items() if w)]
     kind, level = objective.risk_measure
-    risk = "mean" if kind == "mean" else f"CVaR {level:g}" if kind == "cvar" else f"{level:g}-quantile"
+    risk = (
+        "mean" if kind == "mean" else f"CVaR {level:g}" if kind == "cvar" else f"{level:g}-quantile"
+    )
     return f"{risk} of {' + '.join(terms)}"
 
 
