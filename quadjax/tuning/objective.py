@@ -72,10 +72,6 @@ OUTCOMES = (
 )
 
 
-# Trajectories per sub-batch (None: the engine's default) for evaluations and for gradients.
-SUB_BATCH = {False: None, True: None}
-
-
 @dataclasses.dataclass(frozen=True)
 class Cost:
     """The objective's static settings (hashable: a static argument of the compiled functions)."""
@@ -147,7 +143,7 @@ def _outcomes(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost
         metrics = simulate_batch(params, keys, spec).metrics
         return {name: metrics[name] for name in OUTCOMES}
 
-    return over_devices(in_sub_batches(outcomes, SUB_BATCH.get(smooth)))(z, seed_index)
+    return over_devices(in_sub_batches(outcomes))(z, seed_index)
 
 
 def objective(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost: Cost):

@@ -28,7 +28,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..analysis.cells import clopper_pearson
-from ..config.scenario import Scenario
 from .config import Tuning, resolved_yaml
 from .objective import Cost, Stream, aggregate, evaluate, seed_block, value_and_gradient
 
@@ -399,7 +398,3 @@ def tune(
         table.append({"gains": label, **test.summary(z), **_gain_columns(tuning, values)})
     files = write_outputs(tuning, out, runs, table)
     return TuneResult(tuning=tuning, out=out, runs=runs, table=table, files=files)
-
-
-def tuned_scenario(tuning: Tuning, run: MethodRun) -> Scenario:
-    return tuning.tuned_scenario(run.best_z)
