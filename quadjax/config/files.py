@@ -172,6 +172,33 @@ def apply_overrides(data: dict, overrides: list[str], source: str) -> dict:
     return data
 
 
+def apply_file_overrides(
+    raw: dict,
+    overrides: list[str],
+    source: str,
+    fields: set[str],
+    mapping_keys: tuple[str, ...],
+    nested_fields: set[str] = frozenset(),
+) -> dict:
+    """``--set`` for study and tuning files: ``KEY.REST=v`` with KEY in ``mapping_keys`` sets the
+    entry REST of that mapping (``axes.plant.m``, ``free.observer.theta``); a key of ``fields``
+    sets that field (dotted into it for ``nested_fields``: ``train.n_seeds``); any other key goes
+    into the inline scenario (``sensor.noise_std``)."""
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"{source}: --set {item}: expected key=value")
+        key, raw_value = (part.strip() for part in item.split("=", 1))
+        value = apply_overrides({}, [f"v={raw_value}"], source)["v"]
+        head, _, rest = key.partition(".")
+        if head in mapping_keys and rest:
+            raw[head] = {**(raw.get(head) or {}), rest: value}
+        elif head in fields and (not rest or head in nested_fields):
+            raw = set_dotted(raw, key, value)
+        else:
+            raw["scenario"] = {**(raw.get("scenario") or {}), key: value}
+    return raw
+
+
 def shipped_config(name: str) -> Path:
     """Path of a file shipped in the project's configs/ folder (installed with the package)."""
     return Path(__file__).parent.parent / "configs" / name

@@ -44,7 +44,7 @@ from ..simulation.metrics import METRIC_UNITS
 from .files import (
     ConfigError,
     InvalidKey,
-    apply_overrides,
+    apply_file_overrides,
     expand_dotted_keys,
     read_yaml,
     set_dotted,
@@ -443,20 +443,8 @@ def expand_study_mapping(study: Mapping) -> dict:
 def apply_study_overrides(raw: dict, overrides: list[str], source: str) -> dict:
     """``--set`` for studies: ``n_seeds=4`` sets a study key, ``axes.plant.m=[0.5, 0.6]`` an axis,
     and any scenario key (``sensor.noise_std=0``) goes into the inline scenario."""
-    study_fields = set(StudyConfig.model_fields)
-    for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"{source}: --set {item}: expected key=value")
-        key, raw_value = (part.strip() for part in item.split("=", 1))
-        value = apply_overrides({}, [f"v={raw_value}"], source)["v"]
-        head, _, rest = key.partition(".")
-        if head in ("axes", "scenario") and rest:
-            raw[head] = {**(raw.get(head) or {}), rest: value}
-        elif head in study_fields and not rest:
-            raw[head] = value
-        else:
-            raw["scenario"] = {**(raw.get("scenario") or {}), key: value}
-    return raw
+    fields = set(StudyConfig.model_fields)
+    return apply_file_overrides(raw, overrides, source, fields, ("axes", "scenario"))
 
 
 def _magnitude_bounds(initial_error: InitialError | None) -> tuple[float, float]:

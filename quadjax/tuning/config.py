@@ -39,10 +39,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from ..config.files import (
     ConfigError,
     InvalidKey,
-    apply_overrides,
+    apply_file_overrides,
     expand_dotted_keys,
     read_yaml,
-    set_dotted,
     validate_mapping,
 )
 from ..config.scenario import Scenario
@@ -246,19 +245,8 @@ def apply_tuning_overrides(raw: dict, overrides: list[str], source: str) -> dict
     """``--set`` for tuning files: ``steps=20`` and ``train.n_seeds=256`` set tuning keys,
     ``free.observer.theta=[1, 4]`` a bound, and any other key goes into the inline scenario."""
     fields = set(TuneConfig.model_fields)
-    for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"{source}: --set {item}: expected key=value")
-        key, raw_value = (part.strip() for part in item.split("=", 1))
-        value = apply_overrides({}, [f"v={raw_value}"], source)["v"]
-        head, _, rest = key.partition(".")
-        if head in ("free", "start", "scenario") and rest:
-            raw[head] = {**(raw.get(head) or {}), rest: value}
-        elif head in fields:
-            raw = set_dotted(raw, key, value)
-        else:
-            raw["scenario"] = {**(raw.get("scenario") or {}), key: value}
-    return raw
+    mappings = ("free", "start", "scenario")
+    return apply_file_overrides(raw, overrides, source, fields, mappings, nested_fields=fields)
 
 
 def load_tuning(tuning: str | Path | Mapping, overrides: list[str] = ()) -> Tuning:
