@@ -279,19 +279,21 @@ import jax, jax.numpy as jnp
 from quadjax.runtime import configure_from_environment
 configure_from_environment()
 from quadjax.tuning.config import load_tuning
-from quadjax.tuning.objective import Cost, Stream, evaluate, seed_block, value_and_gradient
+from quadjax.tuning.objective import Cost, Stream, evaluate, kept, seed_block, value_and_gradient
 mode, batch, horizon = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
 tuning = load_tuning(sys.argv[4], [f"sim.t_final={horizon}", f"metrics.transient={horizon / 2}"])
 stream = Stream.of(tuning.stream("train"))
 static = dict(gains=tuning.gains, spec=tuning.scenario.spec(),
               cost=Cost.of(tuning.config.objective, tuning.config.smoothing))
+# What `quadjax tune` runs: kept modules, so that a filled cache also skips tracing.
+value_and_gradient, evaluate = kept(value_and_gradient, **static, mode=mode), kept(evaluate, **static)
 z = jnp.asarray(tuning.gains.coordinates(tuning.start_values()))
 seeds = jnp.asarray(seed_block(0, batch))
 rows = jnp.broadcast_to(z, (batch, z.shape[0]))
 def gradient():
-    return jax.block_until_ready(value_and_gradient(z, seeds, stream, **static, mode=mode)[:2])
+    return jax.block_until_ready(value_and_gradient(z, seeds, stream)[:2])
 def solve():
-    return jax.block_until_ready(evaluate(rows, seeds, stream, **static)[0])
+    return jax.block_until_ready(evaluate(rows, seeds, stream)[0])
 t = time.perf_counter(); value, grad = gradient(); first = time.perf_counter() - t
 since_start = time.perf_counter() - start
 repeats = int(sys.argv[5])
@@ -325,7 +327,7 @@ def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
     """The gradient of the tuning objective (configs/tune_paper.yaml's free gains and cost)
     through the solve, each figure from a fresh process:
 
-    - forward mode (``jax.jacfwd``, the default) and reverse mode (``jax.grad``) over ``batch``
+    - reverse mode (``jax.grad``, the default) and forward mode (``jax.jacfwd``) over ``batch``
       ten-second trajectories: time against the forward solve of the same trajectories, first
       call with an empty compilation cache and with a filled one, peak memory;
     - the spread of the gradient over ``minibatches`` minibatches of 64 seeds;
@@ -333,10 +335,10 @@ def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
     result = {"batch": batch}
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, QUADJAX_CACHE_DIR=str(Path(tmp) / "cache"))
-        result["forward_cold"] = _gradient_process("forward", batch, 10.0, env)
-        result["forward_warm"] = _gradient_process("forward", batch, 10.0, env)
-        result["reverse"] = _gradient_process("reverse", batch, 10.0, env, repeats=1)
-    for key in ("forward_cold", "forward_warm", "reverse"):
+        result["reverse_cold"] = _gradient_process("reverse", batch, 10.0, env)
+        result["reverse_warm"] = _gradient_process("reverse", batch, 10.0, env)
+        result["forward"] = _gradient_process("forward", batch, 10.0, env, repeats=1)
+    for key in ("reverse_cold", "reverse_warm", "forward"):
         r = result[key]
         print(
             f"  {key}: gradient {r['gradient_s']:.2f} s = {r['ratio']:.1f}x the solve "
@@ -344,8 +346,8 @@ def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
             flush=True,
         )
     forward, reverse = (
-        np.asarray(result["forward_warm"]["gradient"]),
-        np.asarray(result["reverse"]["gradient"]),
+        np.asarray(result["forward"]["gradient"]),
+        np.asarray(result["reverse_warm"]["gradient"]),
     )
     result["forward_reverse_max_rel_diff"] = float(
         np.max(np.abs(forward - reverse)) / np.max(np.abs(forward))
@@ -361,7 +363,7 @@ def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
                   cost=Cost.of(tuning.config.objective, tuning.config.smoothing))  # fmt: skip
     z = jnp.asarray(tuning.gains.coordinates(tuning.start_values()))
     grads = np.asarray([
-        value_and_gradient(z, jnp.asarray(seed_block(64 * i, 64)), stream, **static)[1]
+        value_and_gradient(z, jnp.asarray(seed_block(64 * i, 64)), stream, **static, mode="reverse")[1]
         for i in range(minibatches)
     ])  # fmt: skip
     mean, std = grads.mean(axis=0), grads.std(axis=0, ddof=1)
@@ -377,7 +379,7 @@ def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, QUADJAX_CACHE_DIR=str(Path(tmp) / "cache"))
         for horizon in horizons:
-            r = _gradient_process("forward", 64, horizon, env, repeats=1)
+            r = _gradient_process("reverse", 64, horizon, env, repeats=1)
             norm = float(np.linalg.norm(r["gradient"]))
             rows.append({"horizon_s": horizon, "cost": r["value"], "gradient_norm": norm,
                          "gradient": r["gradient"]})  # fmt: skip
@@ -491,22 +493,23 @@ def markdown(report) -> str:
                   f"max {f['max_final_position_error_m']:.1e} m, median {f['median_final_position_error_m']:.1e} m."]  # fmt: skip
     if report.get("tuning_gradient"):
         g = report["tuning_gradient"]
-        fc, fw, rv = g["forward_cold"], g["forward_warm"], g["reverse"]
-        compile_cold = fc["first_call_s"] - fc["gradient_s"]
-        compile_warm = fw["first_call_s"] - fw["gradient_s"]
-        compile_reverse = rv["first_call_s"] - rv["gradient_s"]
+        rc, rw, fw = g["reverse_cold"], g["reverse_warm"], g["forward"]
+        compile_cold = rc["first_call_s"] - rc["gradient_s"]
+        compile_warm = rw["first_call_s"] - rw["gradient_s"]
+        compile_forward = fw["first_call_s"] - fw["gradient_s"]
         lines += ["", f"Gradient of the tuning objective (configs/tune_paper.yaml: "
                   f"{len(g['minibatch']['labels'])} free values, mean ISE cost) over {g['batch']} "
                   f"ten-second trajectories, each mode in a fresh process. The forward solve of the "
-                  f"same trajectories ran at {g['batch'] / fw['solve_s']:.0f} trajectories/s here. "
-                  "Compilation is the first call less one gradient's time:", "",
+                  f"same trajectories ran at {g['batch'] / rw['solve_s']:.0f} trajectories/s here. "
+                  "Compilation is the first call less one gradient's time (the forward mode's "
+                  "with the cache filled by the reverse mode's runs, which it does not share):", "",
                   "| mode | gradient | forward solve | ratio | compilation, empty cache | "
                   "compilation, cache filled | peak memory |", "|---|---|---|---|---|---|---|",
-                  f"| forward (`jacfwd`, default) | {fw['gradient_s']:.2f} s | {fw['solve_s']:.2f} s | "
-                  f"{fw['ratio']:.1f}x | {compile_cold:.1f} s | {compile_warm:.1f} s | "
-                  f"{max(fc['peak_gb'], fw['peak_gb']):.2f} GB |",
-                  f"| reverse (`grad`) | {rv['gradient_s']:.2f} s | {rv['solve_s']:.2f} s | "
-                  f"{rv['ratio']:.1f}x | {compile_reverse:.1f} s | | {rv['peak_gb']:.2f} GB |", "",
+                  f"| reverse (`grad`, default) | {rw['gradient_s']:.2f} s | {rw['solve_s']:.2f} s | "
+                  f"{rw['ratio']:.1f}x | {compile_cold:.1f} s | {compile_warm:.1f} s | "
+                  f"{max(rc['peak_gb'], rw['peak_gb']):.2f} GB |",
+                  f"| forward (`jacfwd`) | {fw['gradient_s']:.2f} s | {fw['solve_s']:.2f} s | "
+                  f"{fw['ratio']:.1f}x | {compile_forward:.1f} s | | {fw['peak_gb']:.2f} GB |", "",
                   f"Forward and reverse gradients agree to {g['forward_reverse_max_rel_diff']:.1e} "
                   "(largest difference over the largest component).", ""]  # fmt: skip
         mb = g["minibatch"]

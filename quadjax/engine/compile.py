@@ -30,27 +30,26 @@ def source_digest() -> str:
     return digest.hexdigest()
 
 
-def exported_kernel(study: Study, example_args: tuple) -> Callable:
-    """The study's kernel as a ``jax.export`` module over the flat list of input arrays.
+def kept_module(build: Callable[[], Callable], example_args: tuple, identity) -> Callable:
+    """``build()``, a function of arguments shaped like ``example_args``, as a ``jax.export``
+    module over their flat list of arrays: ``program(*jax.tree.leaves(args))``.
 
-    ``program(*jax.tree.leaves(args))`` computes ``kernel(*args)``. When
-    JAX's persistent compilation cache is on (the CLI turns it on), the serialized module is
-    kept beside it, keyed by everything the kernel depends on, so that a warm start skips
-    tracing and lowering as well as compiling. Cold or warm, the same module runs.
+    When JAX's persistent compilation cache is on (the CLI turns it on), the serialized module is
+    kept beside it, keyed by ``identity`` (what the function depends on beyond its inputs'
+    shapes), the devices, the package versions and every quadjax source file, so that a warm
+    start skips tracing and lowering as well as compiling. Cold or warm, the same module runs.
     """
     leaves, treedef = jax.tree.flatten(example_args)
     avals = [jax.ShapeDtypeStruct(np.shape(leaf), leaf.dtype) for leaf in leaves]
     cache_dir = jax.config.jax_compilation_cache_dir
     path = None
     if cache_dir:
-        config = study.config
-        weights = config.initial_error.weights if config.initial_error is not None else None
-        identity = repr((
-            study.scenarios[0].spec(), outcome_names(study), weights, config.seed,
-            sub_batch_size(), jax.local_devices()[0].platform, jax.config.jax_enable_x64,
+        devices = jax.local_devices()
+        key = repr((
+            identity, devices[0].platform, len(devices), jax.config.jax_enable_x64,
             store.package_versions(), source_digest(), str(treedef), [str(a) for a in avals],
         ))  # fmt: skip
-        path = Path(cache_dir) / "quadjax-kernels" / hashlib.sha256(identity.encode()).hexdigest()
+        path = Path(cache_dir) / "quadjax-kernels" / hashlib.sha256(key.encode()).hexdigest()
     exported = None
     if path is not None and path.exists():
         try:
@@ -58,8 +57,8 @@ def exported_kernel(study: Study, example_args: tuple) -> Callable:
         except Exception:  # noqa: BLE001 (a damaged or foreign file is rebuilt)
             exported = None
     if exported is None:
-        kernel = make_kernel(study)
-        flat = jax.jit(lambda *flat_args: kernel(*jax.tree.unflatten(treedef, flat_args)))
+        fn = build()
+        flat = jax.jit(lambda *flat_args: fn(*jax.tree.unflatten(treedef, flat_args)))
         exported = jax.export.export(flat)(*avals)
         if path is not None:
             try:
@@ -67,7 +66,29 @@ def exported_kernel(study: Study, example_args: tuple) -> Callable:
                 store.atomic_write_bytes(path, bytes(exported.serialize()))
             except (OSError, ImportError):
                 pass  # an unwritable cache only costs time
-    return jax.jit(exported.call)
+    if exported.nr_devices == 1:
+        return jax.jit(exported.call)
+    # A module that spans several devices (shard_map inside) is called on as many.
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.asarray(jax.local_devices()[: exported.nr_devices]), ("devices",))
+    replicated = NamedSharding(mesh, PartitionSpec())
+    return jax.jit(exported.call, in_shardings=replicated, out_shardings=replicated)
+
+
+def exported_kernel(study: Study, example_args: tuple) -> Callable:
+    """The study's kernel as a kept ``jax.export`` module (:func:`kept_module`):
+    ``program(*jax.tree.leaves(args))`` computes ``kernel(*args)``."""
+    config = study.config
+    weights = config.initial_error.weights if config.initial_error is not None else None
+    identity = (
+        study.scenarios[0].spec(),
+        outcome_names(study),
+        weights,
+        config.seed,
+        sub_batch_size(),
+    )
+    return kept_module(lambda: make_kernel(study), example_args, identity)
 
 
 def compile_per_device(jitted: Callable, example_args: tuple, devices) -> list:

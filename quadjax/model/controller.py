@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ..settings import Choice, setting
-from .linalg import dot
+from .linalg import dot, rows
 from .plant import Attitude, QuadrotorParams, thrust_direction, times_e3
 
 
@@ -42,7 +42,7 @@ def lambdas_from_poles(poles_xi: Float[Array, "3"], pole_psi: Float[Array, ""]):
     $p^3 + \lambda_3 p^2 + \lambda_2 p + \lambda_1 = \prod_i (p - p_i)$ and
     $p + \lambda_4 = p - p_\psi$; the paper's $(p+2)^3$, $(p+2)$ give (8, 12, 6) and 2.
     """
-    p1, p2, p3 = poles_xi
+    p1, p2, p3 = rows(poles_xi)
     lambda_xi = jnp.stack([-p1 * p2 * p3, p1 * p2 + p1 * p3 + p2 * p3, -(p1 + p2 + p3)])
     return lambda_xi, -pole_psi
 
@@ -114,7 +114,7 @@ def position_jerk(X: Float[Array, "12"], att: Attitude, u1, u1_dot, model: Quadr
 
     ``att`` holds the sines and cosines of the angles in ``X`` (see :class:`~quadjax.plant.Attitude`).
     """
-    phi_dot, theta_dot = X[9], X[10]
+    phi_dot, theta_dot = rows(X)[9:11]
     w_theta, w_phi = thrust_direction_partials(att)
     w_dot = w_theta * theta_dot + w_phi * phi_dot
     return (w_dot * u1 + thrust_direction(att) * u1_dot) / model.m
@@ -128,7 +128,7 @@ def snap_coefficients(X: Float[Array, "12"], att: Attitude, u1, model: Quadrotor
     multiply $\ddot\theta$ and $\ddot\phi$, not $\bar u_2 = \ddot\phi$, $\bar u_3 = \ddot\theta$),
     $\alpha_2 = \tfrac2m \dot w$ and $\alpha_1 = \tfrac1m \ddot w|_{\ddot\eta = 0}$.
     """
-    phi_dot, theta_dot = X[9], X[10]
+    phi_dot, theta_dot = rows(X)[9:11]
     sf, cf, st, ct = att
     w = thrust_direction(att)
     w_theta, w_phi = thrust_direction_partials(att)
@@ -165,11 +165,17 @@ def tracking_errors(
     ``xi_ref`` holds $\xi_d$ and its derivatives up to order 4 (shape 5 x 3), ``psi_ref`` holds
     $\psi_d, \dot\psi_d, \ddot\psi_d$. Uses $\ddot\xi = (u_1/m) w - g e_3$ and eq. (11).
     """
+    X, xi_ref, psi_ref = rows(X), rows(xi_ref), rows(psi_ref)
     accel = thrust_direction(att) * u1 / model.m - times_e3(model.g)
-    xi_derivs = jnp.stack([X[0:3], X[3:6], accel, position_jerk(X, att, u1, u1_dot, model)])
-    eps_xi = xi_derivs - xi_ref[:4]
-    eps_psi = jnp.stack([X[8], X[11]]) - psi_ref[:2]
-    return eps_xi, eps_psi
+    position = jnp.stack(X[0:3]), jnp.stack(X[3:6])
+    eps_xi = tuple(
+        derivative - reference
+        for derivative, reference in zip(
+            (*position, accel, position_jerk(X, att, u1, u1_dot, model)), xi_ref
+        )
+    )
+    eps_psi = (X[8] - psi_ref[0], X[11] - psi_ref[1])
+    return jnp.stack(eps_xi), jnp.stack(eps_psi)
 
 
 def sliding_surfaces(eps_xi, eps_psi, gains: ControllerGains) -> Float[Array, "4"]:
@@ -179,7 +185,8 @@ def sliding_surfaces(eps_xi, eps_psi, gains: ControllerGains) -> Float[Array, "4
     + \lambda_1\varepsilon_\xi$ (the printed form has relative degree 2, not 3), and
     $\sigma_\psi = \dot\varepsilon_\psi + \lambda_4\varepsilon_\psi$.
     """
-    l1, l2, l3 = gains.lambda_xi
+    eps_xi, eps_psi = rows(eps_xi), rows(eps_psi)
+    l1, l2, l3 = rows(gains.lambda_xi)
     sigma_xi = eps_xi[3] + l3 * eps_xi[2] + l2 * eps_xi[1] + l1 * eps_xi[0]
     sigma_psi = eps_psi[1] + gains.lambda_psi * eps_psi[0]
     return jnp.concatenate([sigma_xi, sigma_psi[None]])
@@ -214,20 +221,26 @@ def sliding_mode_control(
     ``thrust`` is the controller state $(u_1, \dot u_1)$; ``X`` the state it acts on (the
     estimate under output feedback) and ``att`` the sines and cosines of its angles.
     """
-    u1, u1_dot = thrust
+    X, xi_ref, psi_ref = rows(X), rows(xi_ref), rows(psi_ref)
+    u1, u1_dot = rows(thrust)
     eps_xi, eps_psi = tracking_errors(X, att, u1, u1_dot, xi_ref, psi_ref, model)
     sigma = sliding_surfaces(eps_xi, eps_psi, gains)
-    sw = switching_function(sigma, gains.k0, switching)
-    l1, l2, l3 = gains.lambda_xi
+    eps_xi, eps_psi = rows(eps_xi), rows(eps_psi)
+    sw = rows(switching_function(sigma, gains.k0, switching))
+    l1, l2, l3 = rows(gains.lambda_xi)
     _, alpha1, alpha2 = snap_coefficients(X, att, u1, model)
     snap_command = (
-        xi_ref[4] - l3 * eps_xi[3] - l2 * eps_xi[2] - l1 * eps_xi[1] - gains.k_xi * sw[:3]
+        xi_ref[4]
+        - l3 * eps_xi[3]
+        - l2 * eps_xi[2]
+        - l1 * eps_xi[1]
+        - gains.k_xi * jnp.stack(sw[:3])
     )
-    u1_ddot, theta_ddot_c, phi_ddot_c = solve_snap_equation(
-        att, u1, snap_command - alpha1 * u1 - alpha2 * u1_dot, model
+    u1_ddot, theta_ddot_c, phi_ddot_c = rows(
+        solve_snap_equation(att, u1, snap_command - alpha1 * u1 - alpha2 * u1_dot, model)
     )
     psi_ddot_c = psi_ref[2] - gains.lambda_psi * eps_psi[1] - gains.k_psi * sw[3]
-    phi_dot, theta_dot, psi_dot = X[9], X[10], X[11]
+    phi_dot, theta_dot, psi_dot = X[9:12]
     a1, a2, a3 = model.a_coeffs
     b1, b2, b3 = model.b_coeffs
     u = jnp.stack(

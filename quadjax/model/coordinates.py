@@ -14,6 +14,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from .linalg import rows
 from .plant import Attitude, QuadrotorParams
 
 LATERAL_BLOCKS = (slice(0, 4), slice(4, 8))
@@ -32,7 +33,7 @@ def to_canonical(X: Float[Array, "12"]) -> Float[Array, "12"]:
     $\mathcal Z_2 = (y, \dot y, -c_\theta s_\phi, \dot\theta s_\theta s_\phi - \dot\phi c_\theta c_\phi)$,
     $\mathcal Z_3 = (z, \dot z)$, $\mathcal Z_4 = (\psi, \dot\psi)$.
     """
-    x, y, z, vx, vy, vz, phi, theta, psi, phi_dot, theta_dot, psi_dot = X
+    x, y, z, vx, vy, vz, phi, theta, psi, phi_dot, theta_dot, psi_dot = rows(X)
     cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
     return jnp.stack(
         [
@@ -50,6 +51,7 @@ def canonical_in_domain(Z: Float[Array, "12"]) -> Bool[Array, ""]:
     $\Phi^{-1}$ needs $|\theta|, |\phi| < \pi/2$, i.e. $\mathcal Z_{13}^2 + \mathcal Z_{23}^2 < 1$;
     we require the margin $|\theta|, |\phi| \le$ ``MAX_INVERTIBLE_ANGLE``.
     """
+    Z = rows(Z)
     s_max = jnp.sin(MAX_INVERTIBLE_ANGLE)
     sin_theta = Z[2]
     cos_theta = jnp.sqrt(jnp.maximum(1.0 - sin_theta**2, 0.0))
@@ -63,6 +65,7 @@ def attitude_trig(Z: Float[Array, "12"]) -> Attitude:
     $c_\phi = \sqrt{1 - s_\phi^2}$: the sines and cosines of $\Phi^{-1}$'s angles without any
     trigonometric function.
     """
+    Z = rows(Z)
     s_max = jnp.sin(MAX_INVERTIBLE_ANGLE)
     st = jnp.clip(Z[2], -s_max, s_max)
     ct = jnp.sqrt(1.0 - st**2)
@@ -81,6 +84,7 @@ def from_canonical(Z: Float[Array, "12"]) -> tuple[Float[Array, "12"], Bool[Arra
     $\pm\sin(\text{MAX\_INVERTIBLE\_ANGLE})$, so X stays finite; callers must act on
     ``in_domain`` (the closed loop flags the trajectory as diverged).
     """
+    Z = rows(Z)
     sf, cf, st, ct = attitude_trig(Z)
     theta, phi = jnp.arcsin(st), jnp.arcsin(sf)
     theta_dot = Z[3] / ct
@@ -115,7 +119,8 @@ def shift_matrix(superdiagonal: Float[Array, " n1"]) -> Float[Array, "n n"]:
 
 def shift_matvec(superdiagonal: Float[Array, " n1"], z: Float[Array, " n"]) -> Float[Array, " n"]:
     r"""``shift_matrix(superdiagonal) @ z`` without the zeros: $(a_0 z_1, \ldots, a_{n-2} z_{n-1}, 0)$."""
-    return jnp.concatenate([superdiagonal * z[1:], jnp.zeros_like(z[:1])])
+    z = rows(z)
+    return jnp.concatenate([superdiagonal * jnp.stack(z[1:]), jnp.zeros_like(z[0])[None]])
 
 
 def lateral_block_matrix(u1: Float[Array, ""], model: QuadrotorParams) -> Float[Array, "4 4"]:
@@ -156,8 +161,9 @@ def canonical_nonlinearity(
     with $\ddot\phi = a_1\dot\theta\dot\psi + b_1 u_2$, $\ddot\theta = a_2\dot\phi\dot\psi + b_2 u_3$
     from the model, and the angles and rates from $\Phi^{-1}(\mathcal Z)$.
     """
+    Z, u = rows(Z), rows(u)
     X, _ = from_canonical(Z)
-    phi_dot, theta_dot, psi_dot = X[9], X[10], X[11]
+    phi_dot, theta_dot, psi_dot = rows(X)[9:12]
     a1, a2, a3 = model.a_coeffs
     b1, b2, b3 = model.b_coeffs
     sf, cf, st, ct = attitude_trig(Z)
@@ -180,6 +186,7 @@ def canonical_vector_field(
     Z: Float[Array, "12"], u: Float[Array, "4"], model: QuadrotorParams
 ) -> Float[Array, "12"]:
     r"""$\dot{\mathcal Z} = A(u)\mathcal Z + \varphi(\mathcal Z, u)$, eq. (6), using the block structure."""
+    Z, u = rows(Z), rows(u)
     lateral, vertical = lateral_block_superdiagonal(u[0], model), vertical_block_superdiagonal()
     linear = jnp.concatenate(
         [shift_matvec(lateral, Z[block]) for block in LATERAL_BLOCKS]

@@ -31,6 +31,7 @@ from .coordinates import (
     to_canonical,
     vertical_block_superdiagonal,
 )
+from .linalg import matrix_rows, rows
 from .plant import Attitude, QuadrotorParams
 
 
@@ -64,14 +65,15 @@ def riccati_rhs(P: Float[Array, "n n"], a: Float[Array, " n1"], theta) -> Float[
     exactly symmetric, which matters because the $\Theta P$ term would otherwise amplify
     round-off asymmetry of $P$ like $e^{\Theta t}$ (the antisymmetric part is unstable).
     """
-    n = P.shape[0]
+    P, a = matrix_rows(P), rows(a)
+    n = len(P)
 
     def entry(i, j):
-        value = theta * P[i, j] - P[i, 0] * P[j, 0]
+        value = theta * P[i][j] - P[i][0] * P[j][0]
         if i + 1 < n:
-            value = value + a[i] * P[i + 1, j]
+            value = value + a[i] * P[i + 1][j]
         if j + 1 < n:
-            value = value + a[j] * P[i, j + 1]
+            value = value + a[j] * P[i][j + 1]
         return value
 
     upper = {(i, j): entry(i, j) for i in range(n) for j in range(i, n)}
@@ -80,7 +82,7 @@ def riccati_rhs(P: Float[Array, "n n"], a: Float[Array, " n1"], theta) -> Float[
 
 def observer_gain(P: Float[Array, "n n"]) -> Float[Array, " n"]:
     r"""Observer gain $S^{-1} C^T = P C^T$ of one block: the first column of $P$."""
-    return P[:, 0]
+    return jnp.stack([row[0] for row in matrix_rows(P)])
 
 
 def observer_vector_field(
@@ -95,7 +97,7 @@ def observer_vector_field(
     $$\dot{\hat{\mathcal Z}} = A(u)\hat{\mathcal Z} + \varphi(\hat{\mathcal Z}, u)
       - S^{-1} C^T (C\hat{\mathcal Z} - Y).$$
     """
-    Z_hat = state.Z_hat
+    Z_hat, u, y = rows(state.Z_hat), rows(u), rows(y)
     gain_lateral = observer_gain(state.P_lateral)
     gain_vertical = observer_gain(state.P_vertical)
     blocks = LATERAL_BLOCKS + VERTICAL_BLOCKS

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ..settings import setting
+from .linalg import rows
 
 STATE_NAMES = (
     "x", "y", "z", "vx", "vy", "vz",
@@ -46,20 +47,18 @@ class QuadrotorParams(eqx.Module):
     )
 
     @property
-    def a_coeffs(self) -> Float[Array, "3"]:
+    def a_coeffs(self) -> tuple[Float[Array, ""], ...]:
         r"""$(a_1, a_2, a_3) = ((I_y-I_z)/I_x, (I_z-I_x)/I_y, (I_x-I_y)/I_z)$ of eq. (1)."""
-        return jnp.stack(
-            [
-                (self.Iy - self.Iz) / self.Ix,
-                (self.Iz - self.Ix) / self.Iy,
-                (self.Ix - self.Iy) / self.Iz,
-            ]
+        return (
+            (self.Iy - self.Iz) / self.Ix,
+            (self.Iz - self.Ix) / self.Iy,
+            (self.Ix - self.Iy) / self.Iz,
         )
 
     @property
-    def b_coeffs(self) -> Float[Array, "3"]:
+    def b_coeffs(self) -> tuple[Float[Array, ""], ...]:
         r"""$(b_1, b_2, b_3) = (1/I_x, 1/I_y, 1/I_z)$ of eq. (1)."""
-        return jnp.stack([1 / self.Ix, 1 / self.Iy, 1 / self.Iz])
+        return (1 / self.Ix, 1 / self.Iy, 1 / self.Iz)
 
 
 class Disturbance(eqx.Module):
@@ -95,7 +94,7 @@ class Attitude(NamedTuple):
 
 def attitude_of(X: Float[Array, "12"]) -> Attitude:
     """The :class:`Attitude` of a state (computing its sines and cosines)."""
-    phi, theta = X[6], X[7]
+    phi, theta = rows(X)[6:8]
     return Attitude(jnp.sin(phi), jnp.cos(phi), jnp.sin(theta), jnp.cos(theta))
 
 
@@ -116,7 +115,7 @@ def thrust_direction(att: Attitude) -> Float[Array, "3"]:
 
 def rotation_matrix(eta: Float[Array, "3"]) -> Float[Array, "3 3"]:
     r"""Body-to-inertial rotation $R(\eta)$ of section 2 (rotations about x, new y, new z)."""
-    phi, theta, psi = eta
+    phi, theta, psi = rows(eta)
     cf, sf = jnp.cos(phi), jnp.sin(phi)
     ct, st = jnp.cos(theta), jnp.sin(theta)
     cp, sp = jnp.cos(psi), jnp.sin(psi)
@@ -144,7 +143,8 @@ def plant_vector_field(
 
     An optional :class:`Disturbance` adds $F/m$ to $\ddot\xi$ and $b_i\tau_{d,i}$ to $\ddot\eta$.
     """
-    phi_dot, theta_dot, psi_dot = X[9], X[10], X[11]
+    X, u = rows(X), rows(u)
+    phi_dot, theta_dot, psi_dot = X[9:12]
     a1, a2, a3 = params.a_coeffs
     b1, b2, b3 = params.b_coeffs
     accel = thrust_direction(attitude_of(X)) * u[0] / params.m - times_e3(params.g)
@@ -157,8 +157,8 @@ def plant_vector_field(
     )
     if disturbance is not None:
         accel = accel + disturbance.force / params.m
-        angular_accel = angular_accel + params.b_coeffs * disturbance.torque
-    return jnp.concatenate([X[3:6], accel, X[9:12], angular_accel])
+        angular_accel = angular_accel + jnp.stack(params.b_coeffs) * disturbance.torque
+    return jnp.concatenate([jnp.stack(X[3:6]), accel, jnp.stack(X[9:12]), angular_accel])
 
 
 def rotor_mixer(params: QuadrotorParams) -> Float[Array, "4 4"]:

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from ..model.controller import SWITCHING_LAWS, ControllerGains, sliding_mode_control
+from ..model.linalg import rows
 from ..model.observer import OBSERVERS, AbstractObserver, ObserverGains, ObserverState
 from ..model.plant import (
     OUTPUT_INDICES,
@@ -194,7 +195,8 @@ def control(t, state: ClosedLoopState, params: ClosedLoopParams, spec: SimSpec):
     """Reference at t and the controller's output for the current state."""
     xi_ref, psi_ref = reference_derivatives(t, params.reference, spec.reference)
     # Divisions by u1 are kept finite; a thrust under the floor is flagged at the next sample.
-    thrust = state.thrust.at[0].set(jnp.maximum(state.thrust[0], thrust_floor(params)))
+    u1, u1_dot = rows(state.thrust)
+    thrust = jnp.stack([jnp.maximum(u1, thrust_floor(params)), u1_dot])
     out = sliding_mode_control(
         *spec.feedback_law.controller_input(state, spec.observer_kind),
         thrust,
@@ -207,6 +209,12 @@ def control(t, state: ClosedLoopState, params: ClosedLoopParams, spec: SimSpec):
     return out, xi_ref, psi_ref
 
 
+def measured_output(X) -> Float[Array, "4"]:
+    r"""The measured outputs $Y = (x, y, z, \psi)$ of a state, before noise."""
+    X = rows(X)
+    return jnp.stack([X[i] for i in OUTPUT_INDICES])
+
+
 def closed_loop_vector_field(t, state: ClosedLoopState, args) -> ClosedLoopState:
     r"""The augmented system of eq. (25) plus the dynamic extension (9), with a held measurement.
 
@@ -215,13 +223,14 @@ def closed_loop_vector_field(t, state: ClosedLoopState, args) -> ClosedLoopState
     """
     params, held_output, noise, spec = args
     out, _, _ = control(t, state, params, spec)
-    y = held_output if spec.sample_and_hold else state.X[jnp.array(OUTPUT_INDICES)] + noise
+    X = rows(state.X)
+    y = held_output if spec.sample_and_hold else measured_output(X) + noise
     return ClosedLoopState(
-        X=plant_vector_field(state.X, out.u, params.plant, params.disturbance),
+        X=plant_vector_field(X, out.u, params.plant, params.disturbance),
         observer=spec.observer_kind.vector_field(
             state.observer, out.u, y, params.observer, params.model
         ),
-        thrust=jnp.stack([state.thrust[1], out.u1_ddot]),
+        thrust=jnp.stack([rows(state.thrust)[1], out.u1_ddot]),
     )
 
 
@@ -301,7 +310,7 @@ class LoopCarry(eqx.Module):
 def _sample_step(carry: LoopCarry, t, noise_k, params: ClosedLoopParams, state0, spec: SimSpec):
     """At t_k for one trajectory: check, measure and record; return the state to integrate from."""
     state = carry.state
-    held_output = state.X[jnp.array(OUTPUT_INDICES)] + noise_k
+    held_output = measured_output(state.X) + noise_k
     new_reason = divergence_reason(state, carry.solver_ok, params, spec)
     just_diverged = carry.alive & (new_reason > 0)
     alive = carry.alive & ~just_diverged

@@ -166,7 +166,7 @@ class TuneConfig(_Strict):
     method: Method = "adam"
     baseline: Method | None = None  # raced on the same budget of training trajectories
     optimizer: Optimizer = Optimizer()
-    gradient: Literal["forward", "reverse"] = "forward"
+    gradient: Literal["forward", "reverse"] = "reverse"
     smoothing: Smoothing = Smoothing()
     cmaes: CMAES = CMAES()
     steps: Annotated[int, Field(ge=0)] = 200  # optimiser steps (adam)

@@ -14,12 +14,12 @@ the penalty's value is what pushes CMA-ES, and the risk measure's mean, away fro
 Over a minibatch of $n$ trajectories the objective is the mean of $c$, its CVaR at level
 $\alpha$ (the mean of the $\lceil \alpha n\rceil$ largest costs) or its $q$-quantile.
 
-The gradient is taken through the fixed-step solve in forward mode (``jax.jacfwd``: one tangent
-per free gain, pushed along with the solve) or reverse mode (``jax.grad`` through the
-checkpointed loop). When the configured switching law is ``sign`` or ``sat``, the gradient is
-taken through ``tanh(k0 sigma)`` instead, with ``k0`` capped at ``smoothing.k0_max`` (the
-derivative of ``sign`` is zero, and a steep boundary layer makes it explosive); every reported
-cost (training CMA-ES, validation, test) uses the configured controller.
+The gradient is taken through the fixed-step solve in reverse mode (``jax.grad`` through the
+checkpointed loop, the default) or forward mode (``jax.jacfwd``: one tangent per free gain,
+pushed along with the solve). When the configured switching law is ``sign`` or ``sat``, the
+gradient is taken through ``tanh(k0 sigma)`` instead, with ``k0`` capped at ``smoothing.k0_max``
+(the derivative of ``sign`` is zero, and a steep boundary layer makes it explosive); every
+reported cost (training CMA-ES, validation, test) uses the configured controller.
 """
 
 from __future__ import annotations
@@ -36,7 +36,8 @@ import numpy as np
 
 from ..analysis.success import CRITERION_INPUTS
 from ..config.study import Study
-from ..engine.kernel import in_sub_batches
+from ..engine.compile import kept_module
+from ..engine.kernel import in_sub_batches, sub_batch_size
 from ..engine.randomness import draw_trajectory, initial_error_weights
 from ..simulation.closed_loop import ClosedLoopParams, SimSpec, simulate_batch
 from ..simulation.metrics import COST_TERMS
@@ -100,7 +101,7 @@ class Stream(eqx.Module):
     params: ClosedLoopParams  # the scenario's, one trajectory (no batch axis)
     error_bounds: jax.Array  # (2,): initial-error magnitude drawn in [lo, hi]
     error_weights: jax.Array  # (12,)
-    key: jax.Array  # the stream's key: its seed
+    key: jax.Array  # the stream's key (its seed), as raw key data (uint32)
     randomize_error: bool = eqx.field(static=True)
 
     @classmethod
@@ -109,7 +110,7 @@ class Stream(eqx.Module):
             params=study.scenarios[0].params(),
             error_bounds=jnp.asarray(study.error_bounds[0]),
             error_weights=jnp.asarray(initial_error_weights(study), float),
-            key=jax.random.key(study.config.seed),
+            key=jax.random.key_data(jax.random.key(study.config.seed)),
             randomize_error=study.config.initial_error is not None,
         )
 
@@ -136,7 +137,8 @@ def _outcomes(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost
         params = jax.vmap(lambda row: gains.apply(params0, row))(z)
         params, keys = jax.vmap(
             lambda p, i: draw_trajectory(
-                p, stream.error_bounds, i, stream.key, stream.error_weights,
+                p, stream.error_bounds, i, jax.random.wrap_key_data(stream.key),
+                stream.error_weights,
                 stream.randomize_error,
             )
         )(params, seed_index)  # fmt: skip
@@ -155,7 +157,7 @@ def objective(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost
 
 
 @functools.partial(jax.jit, static_argnames=("gains", "spec", "cost", "mode"))
-def value_and_gradient(z, seed_index, stream: Stream, *, gains, spec, cost, mode="forward"):
+def value_and_gradient(z, seed_index, stream: Stream, *, gains, spec, cost, mode):
     """``(value, gradient, outcomes)`` of :func:`objective` in forward or reverse mode."""
     if mode == "forward":
         gradient, (value, out) = jax.jacfwd(
@@ -179,6 +181,27 @@ def evaluate(z_rows, seed_index, stream: Stream, *, gains, spec, cost):
     ``z_rows`` (candidates x seeds, flattened by the caller)."""
     out = _outcomes(z_rows, seed_index, stream, gains, spec, cost, smooth=False)
     return trajectory_cost(out, cost, spec.t_final), out
+
+
+def kept(fn: Callable, **static) -> Callable:
+    """``fn`` (:func:`value_and_gradient` or :func:`evaluate`) with its static arguments bound,
+    compiled once per shape of its inputs as a kept ``jax.export`` module
+    (:func:`quadjax.engine.compile.kept_module`): with the compilation cache on, a second run
+    skips tracing, which for the reverse-mode gradient is most of its start-up."""
+    identity = (fn.__name__, *sorted((name, repr(value)) for name, value in static.items()))
+
+    def call(*args):
+        leaves, treedef = jax.tree.flatten(args)
+        shapes = tuple((np.shape(leaf), np.dtype(leaf.dtype)) for leaf in leaves)
+        key = (identity, sub_batch_size(), str(treedef), shapes)
+        if key not in _PROGRAMS:
+            _PROGRAMS[key] = kept_module(lambda: functools.partial(fn, **static), args, key[:2])
+        return _PROGRAMS[key](*leaves)
+
+    return call
+
+
+_PROGRAMS: dict = {}  # kept programs of this process, shared by every caller of `kept`
 
 
 def over_devices(fn: Callable) -> Callable:

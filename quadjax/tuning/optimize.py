@@ -29,7 +29,7 @@ import numpy as np
 
 from ..analysis.cells import clopper_pearson
 from .config import Tuning, resolved_yaml
-from .objective import Cost, Stream, aggregate, evaluate, seed_block, value_and_gradient
+from .objective import Cost, Stream, aggregate, evaluate, kept, seed_block, value_and_gradient
 
 CHECKPOINT_VERSION = 1
 
@@ -100,6 +100,7 @@ class HeldOut:
         self.tuning = tuning
         self.stream = Stream.of(tuning.stream(part))
         self.static = dict(gains=tuning.gains, spec=tuning.scenario.spec(), cost=cost_of(tuning))
+        self.evaluate = kept(evaluate, **self.static)
         self.seeds = seed_block(0, getattr(tuning.config, part).n_seeds)
         self.criterion = tuning.scenario.success_criterion()
         self.noise_std = float(tuning.scenario.sensor.noise_std)
@@ -111,7 +112,7 @@ class HeldOut:
     def summary(self, z) -> dict:
         rows = np.broadcast_to(np.asarray(z), (self.seeds.size, len(z)))
         costs, outcomes = jax.device_get(
-            evaluate(jnp.asarray(rows), jnp.asarray(self.seeds), self.stream, **self.static)
+            self.evaluate(jnp.asarray(rows), jnp.asarray(self.seeds), self.stream)
         )
         ok = np.asarray(self.criterion.evaluate(outcomes, self.noise_std))
         low, high = clopper_pearson(ok.sum(), ok.size)
@@ -221,6 +222,7 @@ class Session:
             updates, state = optimizer.update(grads, state, z)
             return optax.apply_updates(z, updates), state
 
+        gradient = kept(value_and_gradient, **self.static, mode=config.gradient)
         steps = config.steps
         bar = self._bar("adam", steps * self.n, run.trajectories)
         started = time.perf_counter()
@@ -229,10 +231,7 @@ class Session:
             # history[-1] is the row of the current point: its training cost and gradient.
             seeds = seed_block(run.step * self.n, self.n)
             value, grads, _ = jax.device_get(
-                value_and_gradient(
-                    jnp.asarray(run.z), jnp.asarray(seeds), self.train, **self.static,
-                    mode=config.gradient,
-                )
+                gradient(jnp.asarray(run.z), jnp.asarray(seeds), self.train)
             )  # fmt: skip
             finite = bool(np.isfinite(value) and np.all(np.isfinite(grads)))
             run.history[-1].update(
@@ -323,11 +322,10 @@ class Session:
             candidates = np.asarray(es.ask())
             seeds = seed_block(run.step * self.n, self.n)
             costs, _ = jax.device_get(
-                evaluate(  # the configured controller: no gradient needed
+                self.validation.evaluate(  # the configured controller: no gradient needed
                     jnp.asarray(np.repeat(candidates, self.n, axis=0)),
                     jnp.asarray(np.tile(seeds, population)),
                     self.train,
-                    **self.static,
                 )
             )
             per_candidate = [

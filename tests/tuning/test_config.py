@@ -31,7 +31,7 @@ def test_a_tuning_file_loads_with_its_defaults(tmp_path):
     config = tuning.config
     assert config.objective.risk_measure == ("cvar", 0.1)
     assert (config.train.n_seeds, config.validation.n_seeds, config.test.n_seeds) == (16, 512, 1024)
-    assert config.method == "adam" and config.gradient == "forward"
+    assert config.method == "adam" and config.gradient == "reverse"
     assert tuning.scenario.sim.t_final == 2.0
     assert tuning.gains.labels == [
         "observer.theta",

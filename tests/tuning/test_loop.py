@@ -38,6 +38,8 @@ def session(tmp_path, monkeypatch):
             return jnp.asarray(quadratic(z)), jnp.asarray(grad), {}
 
         monkeypatch.setattr(optimize, "value_and_gradient", fake_gradient)
+        # No compilation: the stand-in is called with its static arguments bound, as `kept` does.
+        monkeypatch.setattr(optimize, "kept", lambda fn, **static: lambda *a: fn(*a, **static))
         monkeypatch.setattr(optimize.HeldOut, "cost", lambda self, z: validation(z))
         tuning = load_tuning({**TUNING, **(changes or {})})
         return optimize.Session(tuning, tmp_path / "out", progress=False), calls
