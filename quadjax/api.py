@@ -235,7 +235,8 @@ def plot(
       :func:`quadjax.plotting.heatmaps.plot_cells` (``quadjax plot``'s options).
     - ``theorem1``: also evaluate the paper's Theorem 1 on the study's trajectories (with and
       without noise) and write ``RESULTS/theorem1.csv`` (kept, and reused while the study's
-      hash is unchanged).
+      hash is unchanged); a study of another observer than the paper's raises
+      :class:`~quadjax.analysis.theorem1.NotApplicable`.
     - ``**thresholds``: success thresholds overriding the study's.
 
     **Returns:** ``{"figures": [...], "report": path, "theorem1": table or None}``; figures go

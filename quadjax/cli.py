@@ -284,6 +284,7 @@ def plot(
 ) -> None:
     """Heatmaps (with their CSVs) and the HTML report of a sweep's results."""
     from .analysis.cells import SelectionError
+    from .analysis.theorem1 import NotApplicable
     from .api import ResultsError, plot
 
     fixed = {}
@@ -292,7 +293,9 @@ def plot(
         try:
             fixed[key.strip()] = float(value)
         except ValueError:
-            _fail(f"--where {item}: expected key=number")
+            if key.strip() != "variant":
+                _fail(f"--where {item}: expected key=number (or variant=LABEL)")
+            fixed["variant"] = value.strip()
         if not sep:
             _fail(f"--where {item}: expected key=number")
     if format_ not in ("png", "svg", "pdf"):
@@ -300,7 +303,7 @@ def plot(
     try:
         made = plot(results, x, y, metric, fixed, tuple(level or (0.5, 0.9)), confidence,
                     format_, theorem1)  # fmt: skip
-    except (SelectionError, ResultsError) as exc:
+    except (SelectionError, ResultsError, NotApplicable) as exc:
         _fail(str(exc))
     typer.echo(f"wrote {len(made['figures'])} figures and their CSVs to {results}/figures/")
     if made["theorem1"] is not None:

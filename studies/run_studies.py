@@ -31,6 +31,9 @@ STUDIES = {
         {"x": "plant.m", "y": "disturbance.force_x", "where": {"plant.Ix": 0.0142}},
         False,
     ),
+    # variants: one heatmap per design (a figure never pools designs)
+    "compare_controllers": ({"x": "plant.m", "y": "disturbance.force_x"}, False),
+    "actuators": ({"x": "plant.motor_tau", "y": "plant.omega_max"}, False),
 }
 
 

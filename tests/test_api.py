@@ -94,7 +94,7 @@ def test_run_equals_the_command_line(tmp_path):
 
 def test_sweep_equals_the_command_line(swept, study_file, tmp_path):
     out, from_python = swept
-    env = dict(os.environ, QUADJAX_CPU_DEVICES="1", QUADJAX_CACHE_DIR=str(tmp_path / "cache"))
+    env = dict(os.environ, QUADJAX_CPU_DEVICES="1")
     cli("sweep", study_file, "--out", tmp_path / "cli", "--chunk-size", 5, env=env)
     from_cli = quadjax.open_results(tmp_path / "cli")
     assert_equal_to_rounding(from_python, from_cli)

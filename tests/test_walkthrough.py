@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.mark.slow
 def test_walkthrough_runs(tmp_path):
-    env = dict(os.environ, QUADJAX_CACHE_DIR=str(tmp_path / "cache"))
+    env = dict(os.environ)
     env.pop("QUADJAX_CPU_DEVICES", None)  # as a user runs it: one device per core
     proc = subprocess.run(
         [sys.executable, str(ROOT / "studies" / "walkthrough.py"), "--out", str(tmp_path), "--seeds", "3"],

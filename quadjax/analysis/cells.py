@@ -20,6 +20,7 @@ import xarray as xr
 from .success import success, valid_mask
 
 LABELS = ("fails", "undecided", "holds")
+VARIANT = "variant"  # a study's categorical dimension of designs: never pooled
 
 
 class SelectionError(ValueError):
@@ -91,6 +92,15 @@ def select(ds: xr.Dataset, where: Mapping[str, float]) -> tuple[xr.Dataset, list
     notes = []
     for axis, value in where.items():
         dim = dim_of(ds, axis)
+        if not np.issubdtype(ds[axis].dtype, np.number):  # labels (the variants)
+            labels = [str(v) for v in ds[axis].values]
+            if str(value) not in labels:
+                raise SelectionError(
+                    f"--where {axis}={value}: not a label; labels: {', '.join(labels)}"
+                )
+            ds = ds.isel({dim: labels.index(str(value))})
+            notes.append(f"{axis} = {value}")
+            continue
         values = np.asarray(ds[axis].values, float)
         index = int(np.argmin(np.abs(values - float(value))))
         if not np.isclose(values[index], float(value), rtol=1e-9, atol=1e-12):
@@ -169,6 +179,12 @@ def cell_table(
     if len(set(dims)) != len(dims):
         raise SelectionError(f"axes {list(axes)} are the same grid dimension")
     pooled = [d for d in grid_dims(ds) if d not in dims]
+    if VARIANT in pooled:
+        labels = ", ".join(str(v) for v in ds[VARIANT].values)
+        raise SelectionError(
+            f"the variants are different designs and are not pooled: make {VARIANT} an axis or "
+            f"fix one with where {VARIANT}=LABEL ({labels})"
+        )
     stacked = ds.stack(sample=[*pooled, "seed"])
     n = stacked["valid"].sum("sample")
     successes = (stacked["success"] & stacked["valid"]).sum("sample")

@@ -23,7 +23,7 @@ def summary_table(ds: xr.Dataset, study, **thresholds):
     rows = []
     for i in range(stacked.sizes["point"]):
         sel = stacked.isel(point=i)
-        row = {key: float(sel[key]) for dim in study.dimensions for key in dim.values}
+        row = {key: _coordinate(sel[key]) for dim in study.dimensions for key in dim.values}
         n = int(sel["valid"].sum())
         row["n"] = n
         row["success_rate"] = float(sel["success"].sum()) / n
@@ -49,6 +49,16 @@ def success_by_axis(ds: xr.Dataset, study, **thresholds) -> list[str]:
         others = [d for d in ok.dims if d != dim.name]
         rates = (ok.sum(others) / valid.sum(others)).values
         for key, values in dim.values.items():
-            cells = "  ".join(f"{v:.4g}: {r:.2f}" for v, r in zip(values, rates))
+            cells = "  ".join(f"{_label(v)}: {r:.2f}" for v, r in zip(values, rates))
             lines.append(f"  {key:<28} {cells}")
     return lines
+
+
+def _coordinate(value: xr.DataArray):
+    """A grid coordinate's value: a float, or a label (the ``variant`` dimension)."""
+    item = value.item()
+    return item if isinstance(item, str) else float(item)
+
+
+def _label(value) -> str:
+    return value if isinstance(value, str) else f"{value:.4g}"

@@ -25,6 +25,9 @@ over its sensor samples up to the end (or up to its divergence):
   $k_1 = \min(k_\xi, k_\psi)$.
 
 A grid point is *certified* when both conditions hold for every seed of it (its worst seed).
+
+Theorem 1 concerns the paper's observer (``observer.kind: riccati``) only: for any other the
+functions here raise :class:`NotApplicable`, whose message says so.
 """
 
 from __future__ import annotations
@@ -34,8 +37,26 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model.coordinates import canonical_nonlinearity, to_canonical
+from ..model.observer import ObserverState, RiccatiObserver
 
 OUTPUT_MATRIX_NORM = 1.0  # ||C||: C picks 4 of the 12 canonical coordinates
+
+
+class NotApplicable(ValueError):
+    """Theorem 1 asked of a design it does not concern (a one-line message)."""
+
+
+def _not_applicable(what: str) -> NotApplicable:
+    return NotApplicable(
+        f"Theorem 1 concerns the paper's observer (observer.kind: {RiccatiObserver.name}), "
+        f"not {what}"
+    )
+
+
+def require_paper_observer(kind: str) -> None:
+    """Raise :class:`NotApplicable` unless ``kind`` (an ``observer.kind``) is the paper's."""
+    if kind != RiccatiObserver.name:
+        raise _not_applicable(f"observer.kind: {kind}")
 
 
 def phi_jacobian_norm(Z, u, model):
@@ -64,6 +85,8 @@ def certificate(records, params) -> dict:
     ``rho1``, ``rho2``, ``lambda_min_S``, ``b``, ``e0``, ``k1``.
     """
     observer = records["observer"]
+    if not isinstance(observer, ObserverState):
+        raise _not_applicable(f"an observer whose state is a {type(observer).__name__}")
     eig_lateral = jnp.linalg.eigvalsh(observer.P_lateral)  # (T, 4), ascending
     eig_vertical = jnp.linalg.eigvalsh(observer.P_vertical)  # (T, 2)
     p_max = jnp.maximum(eig_lateral[:, -1], eig_vertical[:, -1])
@@ -109,7 +132,13 @@ def evaluate_study(study, noise: bool = True, batch: int = 64) -> dict[str, np.n
     from ..simulation.closed_loop import simulate_batch
     from .success import CRITERION_INPUTS
 
+    if study.n_variants > 1:
+        raise NotApplicable(
+            "Theorem 1 is evaluated on a study of one design; this one compares "
+            f"{study.n_variants} variants (run it on each design's own study)"
+        )
     spec = study.scenarios[0].spec(save_trajectory=True)
+    require_paper_observer(spec.observer)
     setup = trajectory_setup(study)
     params = stacked_params(study)
     if not noise:

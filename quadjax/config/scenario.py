@@ -78,11 +78,18 @@ def _section_of(group, name: str, declared: Setting) -> str:
 
 
 def section_settings(section: str) -> dict[str, tuple[type, str, Setting]]:
-    """YAML key -> (group, field name, setting) of every declared key of ``section``."""
+    """YAML key -> (group, field name, setting) of every declared key of ``section``.
+
+    ``model`` holds what the observer and controller believe: the :class:`QuadrotorParams` keys
+    of ``plant`` but its :attr:`~QuadrotorParams.PLANT_ONLY` ones, and not its static choices
+    (``plant.actuators``, ``plant.aerodynamics``).
+    """
     owner = "plant" if section == "model" else section
     out = {}
-    for group in GROUP_SECTION:
+    for group in (QuadrotorParams,) if section == "model" else GROUP_SECTION:
         for name, declared in declared_settings(group).items():
+            if section == "model" and name in QuadrotorParams.PLANT_ONLY:
+                continue
             if _section_of(group, name, declared) == owner:
                 out[declared.key or name] = (group, name, declared)
     return out
@@ -165,7 +172,18 @@ class _SimRules(_Section):
         return self
 
 
-SECTION_RULES = {"controller": _ControllerRules, "sim": _SimRules}
+class _PlantRules(_Section):
+    @model_validator(mode="after")
+    def _rotor_limits(self):
+        if self.omega_min >= self.omega_max:
+            raise InvalidKey(
+                "omega_min",
+                f"omega_min = {self.omega_min} must be below omega_max = {self.omega_max}",
+            )
+        return self
+
+
+SECTION_RULES = {"plant": _PlantRules, "controller": _ControllerRules, "sim": _SimRules}
 
 
 def _section_model(section: str) -> type[BaseModel]:

@@ -12,12 +12,16 @@ axes:
 link: [[observer.theta, controller.k_xi]]         # zipped axes move together
 design: {method: sobol, n: 16, ranges: {plant.Ix: [0.01, 0.02]}}  # or lhs; one dimension
 initial_error: {magnitude: 0.5}     # or {uniform: [0, 1]}, or an axis initial_error.magnitude
+variants:                           # designs compared on the same draws: one kernel each
+  - {name: paper}                   # no overrides: the base scenario
+  - {observer.kind: ekf}            # labelled "observer.kind=ekf"
 n_seeds: 16
 seed: 0
 ```
 
-The grid is the product of the independent axes, the linked groups and the design; every grid
-point is validated as a scenario before anything runs. Randomness (noise, initial-error
+The grid is the product of the variants (a first, categorical dimension ``variant``), the
+independent axes, the linked groups and the design; every grid point is validated as a scenario
+before anything runs. Randomness (noise, initial-error
 direction and drawn magnitude) depends only on (study seed, seed index): the same seed index
 sees the same noise at every grid point (common random numbers), and results never depend on
 chunking, devices or processes.
@@ -54,6 +58,7 @@ from .files import (
 from .scenario import Scenario, static_keys, valid_scenario_keys
 
 INITIAL_ERROR_AXIS = "initial_error.magnitude"
+VARIANT_DIMENSION = "variant"
 # Keys that shape the compiled program: one study compiles one kernel, so they cannot be axes.
 STATIC_KEYS = static_keys()
 SCALAR_VECTOR_KEYS = {"controller.poles_xi"}  # a number p sweeps the triple pole (p, p, p)
@@ -185,6 +190,7 @@ class StudyConfig(_Strict):
     metrics: list[str] | None = None  # kept metrics (default: all)
     keep_trajectories: Annotated[int, Field(ge=0)] = 0  # full trajectories of the first seeds
     refine: Refine | None = None  # adaptive seeds for undecided cells
+    variants: list[dict[str, Any]] = []  # scenario overrides (and an optional name) per design
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -226,6 +232,23 @@ class Study:
     dimensions: list[Dimension]
     scenarios: list[Scenario]  # one per grid point, in C order of the dimensions
     error_bounds: np.ndarray  # (n_points, 2): initial-error magnitude drawn in [lo, hi]
+    variants: list[dict] = None  # each variant's scenario overrides ([{}] without variants)
+
+    def __post_init__(self):
+        if self.variants is None:
+            self.variants = [{}]
+
+    @property
+    def n_variants(self) -> int:
+        return len(self.variants)
+
+    def variant_of_points(self, point):
+        """The variant of each grid point (the variant is the grid's first dimension)."""
+        return np.asarray(point) // (self.n_points // self.n_variants)
+
+    def variant_scenario(self, variant: int) -> Scenario:
+        """A scenario of the variant: its static settings (``spec()``) are the variant's."""
+        return self.scenarios[variant * (self.n_points // self.n_variants)]
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -380,11 +403,19 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
     base = base_scenario(config.base, config.scenario, path, source)
     dimensions = _dimensions(config, axes, source)
     axis_keys = {k for d in dimensions for k in d.values}
+    variants, labels = _variants(config, axis_keys, source)
+    if variants:
+        dimensions.insert(0, Dimension(VARIANT_DIMENSION, {VARIANT_DIMENSION: np.asarray(labels)}))
     scenarios, bounds = [], []
     default_bounds = _magnitude_bounds(config.initial_error)
     for index in itertools.product(*(range(d.size) for d in dimensions)):
-        data, point_bounds = base, default_bounds
+        data, point_bounds, variant = base, default_bounds, None
         for dim, i in zip(dimensions, index):
+            if dim.name == VARIANT_DIMENSION:
+                variant = i
+                for key, value in variants[i].items():
+                    data = set_dotted(data, key, value)
+                continue
             for key, values in dim.values.items():
                 if key == INITIAL_ERROR_AXIS:
                     point_bounds = (float(values[i]), float(values[i]))
@@ -393,6 +424,10 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
         try:
             scenarios.append(validate_mapping(data, source, Scenario))
         except ConfigError as exc:
+            if variant is not None and exc.args[0].split(": ")[1] in variants[variant]:
+                raise ConfigError(
+                    f"{source}: variants[{variant}].{str(exc).split(': ', 1)[1]}"
+                ) from None
             raise _grid_point_error(exc, source, axis_keys) from None
         bounds.append(point_bounds)
     return Study(
@@ -402,7 +437,57 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
         dimensions=dimensions,
         scenarios=scenarios,
         error_bounds=np.asarray(bounds, dtype=float),
+        variants=variants or None,
     )
+
+
+def _variants(config: StudyConfig, axis_keys: set[str], source: str):
+    """Each variant's overrides (dotted scenario keys) and its label: its ``name``, else the
+    overrides as ``key=value`` joined by commas; one-line errors for bad entries."""
+    overrides, labels = [], []
+    for i, entry in enumerate(config.variants):
+        where = f"{source}: variants[{i}]"
+        entry = dict(entry)
+        name = entry.pop("name", None)
+        if name is not None and (not isinstance(name, str) or not name):
+            raise ConfigError(f"{where}.name: must be a non-empty string")
+        flat = _flatten(expand_dotted_keys(entry))
+        for key in flat:
+            if key in axis_keys:
+                raise ConfigError(f"{where}.{key}: already an axis of the study")
+            if config.keep_trajectories and key in ("sim.t_final", "sensor.rate_hz"):
+                raise ConfigError(
+                    f"{where}.{key}: kept trajectories need one sample grid for all variants"
+                )
+            if key == INITIAL_ERROR_AXIS or key not in _SCENARIO_KEYS:
+                import difflib
+
+                close = difflib.get_close_matches(key, sorted(_SCENARIO_KEYS), n=1)
+                hint = f"; did you mean '{close[0]}'?" if close else ""
+                raise ConfigError(f"{where}.{key}: not a scenario key{hint}")
+        label = name or ",".join(f"{k}={_label_value(v)}" for k, v in flat.items()) or "base"
+        if label in labels:
+            raise ConfigError(
+                f"{where}: label {label!r} repeats variant {labels.index(label)}; give it a name"
+            )
+        overrides.append(flat)
+        labels.append(label)
+    return overrides, labels
+
+
+def _flatten(mapping: Mapping, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for key, value in mapping.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(_flatten(value, dotted + "."))
+        else:
+            out[dotted] = value
+    return out
+
+
+def _label_value(value) -> str:
+    return yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("...").strip()
 
 
 def base_scenario(base_file: str | None, inline: Mapping, path: Path, source: str) -> dict:

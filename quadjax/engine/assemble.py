@@ -151,22 +151,31 @@ def kept_trajectories(study: Study) -> xr.Dataset:
     The same variables as a run's dataset (:func:`quadjax.run`), over the grid dimensions and
     ``seed``; the same draws as in ``results.zarr``.
     """
-    from ..analysis.datasets import trajectory_dataset
+    from ..analysis.datasets import TRAJECTORY_VARIABLES, trajectory_dataset
 
     keep = min(study.config.keep_trajectories, study.config.n_seeds)
-    spec = study.scenarios[0].spec(save_trajectory=True)
     setup = trajectory_setup(study)
     params = stacked_params(study)
-    point = np.repeat(np.arange(study.n_points), keep)
-    seed = np.tile(np.arange(keep), study.n_points)
     names = [*outcome_names(study), *(n for n in METRIC_UNITS if n not in outcome_names(study))]
 
-    def run(p, bounds, seed_index):
+    def run(p, bounds, seed_index, spec):
         result = simulate_batch(*jax.vmap(setup)(p, bounds, seed_index), spec)
-        return result.trajectory, {name: result.metrics[name] for name in names}
+        # only what the dataset stores: not the observer's own state (an EKF's P is 144 numbers)
+        records = {k: v for k, v in result.trajectory.items() if k in TRAJECTORY_VARIABLES}
+        return records, {name: result.metrics[name] for name in names}
 
+    per_variant = study.n_points // study.n_variants
+    pieces = []
+    for variant in range(study.n_variants):  # one program per variant, in grid order
+        spec = study.variant_scenario(variant).spec(save_trajectory=True)
+        points = np.arange(variant * per_variant, (variant + 1) * per_variant)
+        point, seed = np.repeat(points, keep), np.tile(np.arange(keep), per_variant)
+        p = jax.tree.map(lambda leaf, point=point: leaf[point], params)
+        run_variant = jax.jit(run, static_argnames="spec")
+        pieces.append(jax.device_get(run_variant(p, study.error_bounds[point], seed, spec=spec)))
+    records, outcomes = jax.tree.map(lambda *parts: np.concatenate(parts), *pieces)
+    point = np.repeat(np.arange(study.n_points), keep)
     point_params = jax.tree.map(lambda leaf: leaf[point], params)
-    records, outcomes = jax.device_get(jax.jit(run)(point_params, study.error_bounds[point], seed))
     outcomes[NOISE_VARIABLE] = np.asarray(point_params.noise_std)
     return trajectory_dataset(
         records,

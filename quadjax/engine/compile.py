@@ -76,19 +76,19 @@ def kept_module(build: Callable[[], Callable], example_args: tuple, identity) ->
     return jax.jit(exported.call, in_shardings=replicated, out_shardings=replicated)
 
 
-def exported_kernel(study: Study, example_args: tuple) -> Callable:
-    """The study's kernel as a kept ``jax.export`` module (:func:`kept_module`):
+def exported_kernel(study: Study, example_args: tuple, variant: int = 0) -> Callable:
+    """The kernel of the study's ``variant`` as a kept ``jax.export`` module (:func:`kept_module`):
     ``program(*jax.tree.leaves(args))`` computes ``kernel(*args)``."""
     config = study.config
     weights = config.initial_error.weights if config.initial_error is not None else None
     identity = (
-        study.scenarios[0].spec(),
+        study.variant_scenario(variant).spec(),
         outcome_names(study),
         weights,
         config.seed,
         sub_batch_size(),
     )
-    return kept_module(lambda: make_kernel(study), example_args, identity)
+    return kept_module(lambda: make_kernel(study, variant=variant), example_args, identity)
 
 
 def compile_per_device(jitted: Callable, example_args: tuple, devices) -> list:

@@ -77,9 +77,10 @@ def in_sub_batches(fn: Callable, max_batch: int | None = None) -> Callable:
     return batched
 
 
-def make_kernel(study: Study, sub_batch: int | None = None) -> Callable:
-    """``kernel(scenarios, error_bounds, seed_index) -> {name: (batch,) array}``, jit-compiled."""
-    spec = study.scenarios[0].spec()
+def make_kernel(study: Study, sub_batch: int | None = None, variant: int = 0) -> Callable:
+    """``kernel(scenarios, error_bounds, seed_index) -> {name: (batch,) array}``, jit-compiled,
+    for the grid points of ``variant`` (its static settings)."""
+    spec = study.variant_scenario(variant).spec()
     names = outcome_names(study)
     setup = trajectory_setup(study)
 

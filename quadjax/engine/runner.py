@@ -124,9 +124,9 @@ class _ChunkRunner:
         # Every device gets the same number (at least 2) of trajectories; chunks are padded.
         self.per_device = max(2, math.ceil(chunk_size / len(devices)))
         self.params = stacked_params(study)
-        self.executables = None
+        self.executables = {}  # variant -> one compiled kernel per device
+        self.kernels = {}  # variant -> the partitioned kernel (spmd)
         if spmd:
-            self.kernel = make_kernel(study)
             from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
             mesh = Mesh(np.asarray(devices), ("batch",))
@@ -143,24 +143,45 @@ class _ChunkRunner:
         )
 
     def evaluate_pairs(self, point: np.ndarray, seed: np.ndarray) -> dict[str, np.ndarray]:
-        """Outcomes of the trajectories (point[i], seed[i]), at most one chunk of them."""
+        """Outcomes of the trajectories (point[i], seed[i]), at most one chunk of them.
+
+        Each variant's trajectories run through that variant's kernel (a chunk that spans two
+        variants runs twice, each time padded to the chunk's shape).
+        """
+        variant = self.study.variant_of_points(point)
+        if (variant == variant[0]).all():
+            return self._evaluate_variant(int(variant[0]), point, seed)
+        outcome = {}
+        for v in np.unique(variant):
+            mine = variant == v
+            part = self._evaluate_variant(int(v), point[mine], seed[mine])
+            for name, values in part.items():
+                if name not in outcome:
+                    outcome[name] = np.empty(len(point), values.dtype)
+                outcome[name][mine] = values
+        return outcome
+
+    def _evaluate_variant(self, variant: int, point, seed) -> dict[str, np.ndarray]:
         inputs = self.inputs(point, seed)
         if self.spmd:
-            outcome = jax.device_get(self.kernel(*jax.device_put(inputs, self.sharding)))
+            if variant not in self.kernels:
+                self.kernels[variant] = make_kernel(self.study, variant=variant)
+            kernel = self.kernels[variant]
+            outcome = jax.device_get(kernel(*jax.device_put(inputs, self.sharding)))
         else:
             size = self.per_device
             slices = [
                 jax.tree.map(lambda leaf, i=i: leaf[i * size : (i + 1) * size], inputs)
                 for i in range(len(self.devices))
             ]
-            if self.executables is None:
-                program = exported_kernel(self.study, slices[0])
-                self.executables = compile_per_device(
+            if variant not in self.executables:
+                program = exported_kernel(self.study, slices[0], variant)
+                self.executables[variant] = compile_per_device(
                     program, jax.tree.leaves(slices[0]), self.devices
                 )
             pending = [
                 executable(*jax.device_put(jax.tree.leaves(part), device))
-                for executable, part, device in zip(self.executables, slices, self.devices)
+                for executable, part, device in zip(self.executables[variant], slices, self.devices)
             ]
             parts = jax.device_get(pending)
             outcome = {k: np.concatenate([part[k] for part in parts]) for k in parts[0]}

@@ -8,6 +8,7 @@ degree 2 in $\ddot\psi$. The controller's internal state is $(u_1, \dot u_1)$.
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -33,6 +34,18 @@ class ControllerGains(eqx.Module):
     lambda_psi: Float[Array, ""]
     k0: Float[Array, ""] = setting(
         10.0, "slope of tanh(k0 s), inverse boundary layer of sat(k0 s)", gt=0
+    )
+    k2_xi: Float[Array, ""] = setting(
+        10.0, "super-twisting: gain of the integral term on the position surfaces", gt=0
+    )
+    k2_psi: Float[Array, ""] = setting(
+        10.0, "super-twisting: gain of the integral term on the yaw surface", gt=0
+    )
+    pole_integral_xi: Float[Array, ""] = setting(
+        -1.0, "integral surface: the pole it adds to the position sliding dynamics", lt=0
+    )
+    pole_integral_psi: Float[Array, ""] = setting(
+        -1.0, "integral surface: the pole it adds to the yaw sliding dynamics", lt=0
     )
 
 
@@ -196,6 +209,184 @@ class ControlOutput(eqx.Module):
     u: Float[Array, "4"]  # applied inputs (T, tau_phi, tau_theta, tau_psi)
     u1_ddot: Float[Array, ""]  # thrust second derivative, drives the dynamic extension (eq. 9)
     sigma: Float[Array, "4"]  # sliding surfaces (x, y, z, psi)
+    internal_dot: Float[Array, "4"] | None = None  # the law's own states' derivative, if any
+
+
+class SlidingLaw(eqx.Module):
+    r"""What a controller kind adds to the shared part of the law (eqs. 23-24).
+
+    ``sigma`` are the surfaces; $\dot\sigma$ is the top error derivative ($\varepsilon^{(4)}_\xi$,
+    $\ddot\varepsilon_\psi$) plus the ``*_terms``, so that imposing the law means
+    $\xi^{(4)} = \xi_d^{(4)} - \sum$ ``position_terms`` and
+    $\ddot\psi = \ddot\psi_d - \sum$ ``yaw_terms`` (subtracted in order).
+    """
+
+    sigma: Float[Array, "4"]
+    position_terms: tuple
+    yaw_terms: tuple
+    internal_dot: Float[Array, "4"] | None
+
+
+CONTROLLERS: dict[str, type] = {}  # name -> class, filled by subclassing
+
+
+class AbstractController(Choice, eqx.Module):
+    """A sliding-mode law on the paper's error coordinates; ``controller.kind`` names it.
+
+    The shared part (the dynamic extension, $\\beta^{-1}$, the attitude inversion) is
+    :func:`sliding_mode_control`; a kind chooses the surfaces and the reaching law, and may
+    carry 4 states of its own (``has_internal_state``), integrated with the loop.
+    A subclass with a ``name`` is registered in :data:`CONTROLLERS`.
+    """
+
+    registry = CONTROLLERS
+    has_internal_state: ClassVar[bool] = False
+
+    def initial_internal_state(self, eps_xi, eps_psi, gains: ControllerGains):
+        """The law's own states at t = 0 given the initial tracking errors (zeros), or None."""
+        if not self.has_internal_state:
+            return None
+        return jnp.zeros((4, *jnp.shape(eps_psi)[1:]), jnp.result_type(eps_psi))
+
+    @abc.abstractmethod
+    def law(
+        self, eps_xi, eps_psi, internal, gains: ControllerGains, switching: str, output_error=None
+    ) -> SlidingLaw:
+        """The surfaces, the terms of $\\dot\\sigma$ that the control cancels, and the states'
+        derivative. ``output_error`` is the tracked output's error (x, y, z, psi) when known
+        (:func:`sliding_mode_control`)."""
+
+
+class DynamicSlidingMode(AbstractController):
+    r"""The paper's dynamic SMC: $\dot\sigma = -k\,\mathrm{sw}(\sigma)$ on the surfaces (13)-(14)."""
+
+    name = "smc"
+
+    def law(self, eps_xi, eps_psi, internal, gains, switching, output_error=None):
+        sigma = sliding_surfaces(eps_xi, eps_psi, gains)
+        eps_xi, eps_psi = rows(eps_xi), rows(eps_psi)
+        sw = rows(switching_function(sigma, gains.k0, switching))
+        l1, l2, l3 = rows(gains.lambda_xi)
+        return SlidingLaw(
+            sigma=sigma,
+            position_terms=(
+                l3 * eps_xi[3], l2 * eps_xi[2], l1 * eps_xi[1], gains.k_xi * jnp.stack(sw[:3])
+            ),
+            yaw_terms=(gains.lambda_psi * eps_psi[1], gains.k_psi * sw[3]),
+            internal_dot=None,
+        )  # fmt: skip
+
+
+def super_twisting_reaching(sigma, v, k1, k2, sw):
+    r"""Super-twisting reaching law (Levant's second-order sliding mode) on one surface.
+
+    $$\dot\sigma = -k_1\sqrt{|\sigma|}\,\mathrm{sw}(\sigma) + v, \qquad \dot v = -k_2\,\mathrm{sw}(\sigma).$$
+    With $\mathrm{sw} = \mathrm{sign}$, $\sigma$ and $\dot\sigma$ reach zero in finite time and
+    the control is continuous (only $\dot v$ switches). Returns the term the control subtracts,
+    $k_1\sqrt{|\sigma|}\,\mathrm{sw}(\sigma) - v$, and $\dot v$.
+    """
+    return k1 * jnp.sqrt(jnp.abs(sigma)) * sw - v, -k2 * sw
+
+
+class SuperTwisting(AbstractController):
+    r"""Super-twisting law on the paper's surfaces (13)-(14): :func:`super_twisting_reaching`
+    with $k_1 = k_\xi, k_2 = k_{2,\xi}$ (position) and $k_\psi, k_{2,\psi}$ (yaw); its states
+    are $v = (v_x, v_y, v_z, v_\psi)$, $v(0) = 0$."""
+
+    name = "super_twisting"
+    has_internal_state = True
+
+    def law(self, eps_xi, eps_psi, internal, gains, switching, output_error=None):
+        sigma = sliding_surfaces(eps_xi, eps_psi, gains)
+        eps_xi, eps_psi = rows(eps_xi), rows(eps_psi)
+        sw = switching_function(sigma, gains.k0, switching)
+        k1 = jnp.stack([gains.k_xi, gains.k_xi, gains.k_xi, gains.k_psi])
+        k2 = jnp.stack([gains.k2_xi, gains.k2_xi, gains.k2_xi, gains.k2_psi])
+        reaching, v_dot = super_twisting_reaching(sigma, internal, k1, k2, sw)
+        reaching = rows(reaching)
+        l1, l2, l3 = rows(gains.lambda_xi)
+        return SlidingLaw(
+            sigma=sigma,
+            position_terms=(
+                l3 * eps_xi[3],
+                l2 * eps_xi[2],
+                l1 * eps_xi[1],
+                jnp.stack(reaching[:3]),
+            ),
+            yaw_terms=(gains.lambda_psi * eps_psi[1], reaching[3]),
+            internal_dot=v_dot,
+        )
+
+
+def integral_surface_coefficients(lambda_xi, lambda_psi, pole_xi, pole_psi):
+    r"""Coefficients of the integral surfaces: the paper's sliding dynamics times $(p - p_I)$.
+
+    $(p - p_{I})(p^3 + \lambda_3 p^2 + \lambda_2 p + \lambda_1) = p^4 + c_3 p^3 + c_2 p^2 + c_1 p + c_0$
+    gives $(c_0, c_1, c_2, c_3) = (-p_I\lambda_1,\ \lambda_1 - p_I\lambda_2,\ \lambda_2 - p_I\lambda_3,\
+    \lambda_3 - p_I)$, and $(p - p_{I\psi})(p + \lambda_4) = p^2 + d_1 p + d_0$ gives
+    $(d_0, d_1) = (-p_{I\psi}\lambda_4,\ \lambda_4 - p_{I\psi})$: Hurwitz whenever the paper's are
+    and $p_I < 0$.
+    """
+    l1, l2, l3 = rows(lambda_xi)
+    c = (-pole_xi * l1, l1 - pole_xi * l2, l2 - pole_xi * l3, l3 - pole_xi)
+    d = (-pole_psi * lambda_psi, lambda_psi - pole_psi)
+    return c, d
+
+
+class IntegralSlidingMode(AbstractController):
+    r"""Integral sliding surfaces: the paper's (13)-(14) plus the integral of the error.
+
+    $$\sigma_\xi = \dddot\varepsilon_\xi + c_3\ddot\varepsilon_\xi + c_2\dot\varepsilon_\xi
+      + c_1\varepsilon_\xi + c_0\!\int\!\varepsilon_\xi, \qquad
+      \sigma_\psi = \dot\varepsilon_\psi + d_1\varepsilon_\psi + d_0\!\int\!\varepsilon_\psi,$$
+    coefficients from :func:`integral_surface_coefficients`, with $\dot\sigma = -k\,\mathrm{sw}(\sigma)$.
+    A constant model error leaves $\sigma$ at a constant; at rest that forces
+    $\varepsilon = \tfrac{d}{dt}\!\int\!\varepsilon = 0$: no steady offset. Its states are
+    $(\int\varepsilon_x, \int\varepsilon_y, \int\varepsilon_z, \int\varepsilon_\psi)$, set at $t = 0$
+    so that $\sigma(0) = 0$ (:meth:`initial_internal_state`).
+    The integrated error is that of the tracked output when the loop gives it (the measurement
+    under output feedback): a model error biases the observer's estimate, and only the
+    measurement's integral drives the true position to the reference.
+    """
+
+    name = "integral"
+    has_internal_state = True
+
+    def initial_internal_state(self, eps_xi, eps_psi, gains):
+        r"""$\int\varepsilon(0)$ such that $\sigma(0) = 0$ (Utkin's integral sliding mode): the
+        loop starts on the surface, with no reaching phase, and its error follows the linear
+        sliding dynamics from $t = 0$."""
+        eps_xi, eps_psi = rows(eps_xi), rows(eps_psi)
+        c, d = integral_surface_coefficients(
+            gains.lambda_xi, gains.lambda_psi, gains.pole_integral_xi, gains.pole_integral_psi
+        )
+        rest_xi = eps_xi[3] + c[3] * eps_xi[2] + c[2] * eps_xi[1] + c[1] * eps_xi[0]
+        rest_psi = eps_psi[1] + d[1] * eps_psi[0]
+        return jnp.concatenate([-rest_xi / c[0], (-rest_psi / d[0])[None]])
+
+    def law(self, eps_xi, eps_psi, internal, gains, switching, output_error=None):
+        eps_xi, eps_psi, internal = rows(eps_xi), rows(eps_psi), rows(internal)
+        c, d = integral_surface_coefficients(
+            gains.lambda_xi, gains.lambda_psi, gains.pole_integral_xi, gains.pole_integral_psi
+        )
+        integral_xi = jnp.stack(internal[:3])
+        sigma_xi = (
+            eps_xi[3] + c[3] * eps_xi[2] + c[2] * eps_xi[1] + c[1] * eps_xi[0] + c[0] * integral_xi
+        )
+        sigma_psi = eps_psi[1] + d[1] * eps_psi[0] + d[0] * internal[3]
+        sigma = jnp.concatenate([sigma_xi, sigma_psi[None]])
+        sw = rows(switching_function(sigma, gains.k0, switching))
+        return SlidingLaw(
+            sigma=sigma,
+            position_terms=(
+                c[3] * eps_xi[3], c[2] * eps_xi[2], c[1] * eps_xi[1], c[0] * eps_xi[0],
+                gains.k_xi * jnp.stack(sw[:3]),
+            ),
+            yaw_terms=(d[1] * eps_psi[1], d[0] * eps_psi[0], gains.k_psi * sw[3]),
+            internal_dot=(
+                jnp.concatenate([eps_xi[0], eps_psi[0][None]]) if output_error is None else output_error
+            ),
+        )  # fmt: skip
 
 
 def sliding_mode_control(
@@ -207,6 +398,9 @@ def sliding_mode_control(
     gains: ControllerGains,
     model: QuadrotorParams,
     switching: str,
+    kind: str = "smc",
+    internal: Float[Array, "4"] | None = None,
+    output_error: Float[Array, "4"] | None = None,
 ) -> ControlOutput:
     r"""Control law, eqs. (23)-(24) with (9)-(10), corrected (erratum f).
 
@@ -217,6 +411,9 @@ def sliding_mode_control(
     $u_4 = (\ddot\psi_d - \lambda_4\dot\varepsilon_\psi - k_\psi\,\mathrm{sw}(\sigma_\psi)
       - a_3\dot\theta\dot\phi)/b_3$; the printed law uses $\xi$'s derivatives where the errors'
     belong. With true states and model = plant this gives $\dot\sigma = -k\,\mathrm{sw}(\sigma)$.
+    Other kinds (:data:`CONTROLLERS`) replace the bracket's surface and reaching terms by their
+    own (:class:`SlidingLaw`); ``internal`` holds their states and ``output_error`` is the
+    error of the tracked outputs $(x, y, z, \psi)$, which the integral surfaces integrate.
 
     ``thrust`` is the controller state $(u_1, \dot u_1)$; ``X`` the state it acts on (the
     estimate under output feedback) and ``att`` the sines and cosines of its angles.
@@ -224,22 +421,19 @@ def sliding_mode_control(
     X, xi_ref, psi_ref = rows(X), rows(xi_ref), rows(psi_ref)
     u1, u1_dot = rows(thrust)
     eps_xi, eps_psi = tracking_errors(X, att, u1, u1_dot, xi_ref, psi_ref, model)
-    sigma = sliding_surfaces(eps_xi, eps_psi, gains)
-    eps_xi, eps_psi = rows(eps_xi), rows(eps_psi)
-    sw = rows(switching_function(sigma, gains.k0, switching))
-    l1, l2, l3 = rows(gains.lambda_xi)
-    _, alpha1, alpha2 = snap_coefficients(X, att, u1, model)
-    snap_command = (
-        xi_ref[4]
-        - l3 * eps_xi[3]
-        - l2 * eps_xi[2]
-        - l1 * eps_xi[1]
-        - gains.k_xi * jnp.stack(sw[:3])
+    law = AbstractController.named(kind).law(
+        eps_xi, eps_psi, internal, gains, switching, output_error
     )
+    _, alpha1, alpha2 = snap_coefficients(X, att, u1, model)
+    snap_command = xi_ref[4]
+    for term in law.position_terms:
+        snap_command = snap_command - term
     u1_ddot, theta_ddot_c, phi_ddot_c = rows(
         solve_snap_equation(att, u1, snap_command - alpha1 * u1 - alpha2 * u1_dot, model)
     )
-    psi_ddot_c = psi_ref[2] - gains.lambda_psi * eps_psi[1] - gains.k_psi * sw[3]
+    psi_ddot_c = psi_ref[2]
+    for term in law.yaw_terms:
+        psi_ddot_c = psi_ddot_c - term
     phi_dot, theta_dot, psi_dot = X[9:12]
     a1, a2, a3 = model.a_coeffs
     b1, b2, b3 = model.b_coeffs
@@ -251,4 +445,4 @@ def sliding_mode_control(
             (psi_ddot_c - a3 * theta_dot * phi_dot) / b3,
         ]
     )
-    return ControlOutput(u=u, u1_ddot=u1_ddot, sigma=sigma)
+    return ControlOutput(u=u, u1_ddot=u1_ddot, sigma=law.sigma, internal_dot=law.internal_dot)

@@ -47,3 +47,13 @@ def dot(a, b):
     for i in range(1, len(a)):
         total = total + a[i] * b[i]
     return total
+
+
+def symmetric_matrix(entry, n: int):
+    """The ``n`` x ``n`` matrix of ``entry(i, j)`` evaluated for ``i <= j`` only and mirrored.
+
+    The result is exactly symmetric whatever the round-off of ``entry``; trailing axes of the
+    entries are batch axes.
+    """
+    upper = {(i, j): entry(i, j) for i in range(n) for j in range(i, n)}
+    return jnp.stack([jnp.stack([upper[min(i, j), max(i, j)] for j in range(n)]) for i in range(n)])

@@ -1,4 +1,10 @@
-r"""High-gain observer (eq. 7) with its Riccati gain equation (eq. 8, integrated as $P = S^{-1}$).
+r"""The state observers of the closed loop (``observer.kind``) and the paper's, eqs. (7)-(8).
+
+- ``riccati``, :class:`RiccatiObserver`: the paper's high-gain observer (7) in canonical
+  coordinates, its gain from the Riccati equation (8), integrated as $P = S^{-1}$;
+- ``high_gain``, :class:`HighGainObserver`: the same observer (7) with the classical constant
+  gain that places the error poles at $-\Theta$, the steady state of (8);
+- ``ekf``: an extended Kalman-Bucy filter on the original model, in :mod:`quadjax.model.kalman`.
 
 With $P = S^{-1}$ the differential Lyapunov equation (8)
 $\dot S = -\Theta S - A^T(u) S - S A(u) + C^T C$ is equivalent to the Riccati equation
@@ -14,6 +20,7 @@ we integrate one lateral 4x4 block and one vertical 2x2 block.
 from __future__ import annotations
 
 import abc
+import math
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -31,13 +38,35 @@ from .coordinates import (
     to_canonical,
     vertical_block_superdiagonal,
 )
-from .linalg import matrix_rows, rows
+from .linalg import matrix_rows, rows, symmetric_matrix
 from .plant import Attitude, QuadrotorParams
 
 
 class ObserverGains(eqx.Module):
-    theta: Float[Array, ""] = setting(2.0, "high-gain parameter Theta of eq. (8)", gt=0)
-    S0: Float[Array, ""] = setting(1.0, "S(0) = S0 I (not given in the paper)", gt=0)
+    """The observers' numeric settings (``observer.*``); each observer reads its own."""
+
+    theta: Float[Array, ""] = setting(
+        2.0, "high-gain parameter Theta of eq. (8); high_gain: its error poles, all at -Theta", gt=0
+    )
+    S0: Float[Array, ""] = setting(1.0, "riccati: S(0) = S0 I (not given in the paper)", gt=0)
+    # The EKF's covariances (quadjax.model.kalman). Defaults: R from the paper's sensor (std 0.2
+    # held over 0.01 s), P(0) about the paper's initial error; Q chosen on the paper's scenario,
+    # where 63 of 64 seeds succeed (the paper's observer at Theta = 2: 60). The steady filter's
+    # error poles at hover then lie between -0.7 +- 0.7j and -2.7 +- 2.7j.
+    ekf_accel_noise: Float[Array, ""] = setting(
+        0.3, "ekf: white acceleration noise on vx, vy, vz, Q = q^2 (m s^-1.5)", gt=0
+    )
+    ekf_angular_accel_noise: Float[Array, ""] = setting(
+        0.03, "ekf: white angular-acceleration noise on the Euler rates, Q = q^2 (rad s^-1.5)",
+        gt=0,
+    )  # fmt: skip
+    ekf_measurement_noise: Float[Array, ""] = setting(
+        0.02, "ekf: measurement noise intensity, R = r^2 I (m s^0.5, rad s^0.5): samples of "
+        "std s held over dt give r = s sqrt(dt)", gt=0,
+    )  # fmt: skip
+    ekf_initial_std: Float[Array, ""] = setting(
+        0.3, "ekf: P(0) = std^2 I, the initial estimate's std (m, m/s, rad, rad/s)", gt=0
+    )
 
 
 class ObserverState(eqx.Module):
@@ -76,13 +105,56 @@ def riccati_rhs(P: Float[Array, "n n"], a: Float[Array, " n1"], theta) -> Float[
             value = value + a[j] * P[i][j + 1]
         return value
 
-    upper = {(i, j): entry(i, j) for i in range(n) for j in range(i, n)}
-    return jnp.stack([jnp.stack([upper[min(i, j), max(i, j)] for j in range(n)]) for i in range(n)])
+    return symmetric_matrix(entry, n)
 
 
 def observer_gain(P: Float[Array, "n n"]) -> Float[Array, " n"]:
     r"""Observer gain $S^{-1} C^T = P C^T$ of one block: the first column of $P$."""
     return jnp.stack([row[0] for row in matrix_rows(P)])
+
+
+def high_gain_observer_gain(superdiagonal: Float[Array, " n1"], theta) -> Float[Array, " n"]:
+    r"""The gain $K$ of one block that puts all its error poles at $-\Theta$ (Khalil's high gain).
+
+    For a chain $A$ with superdiagonal $(a_0, \ldots, a_{n-2})$ and $C = [1, 0, \ldots, 0]$,
+    $\det(pI - A + KC) = p^n + \sum_{i<n} \bigl(\prod_{l<i} a_l\bigr) k_i\, p^{n-1-i}$, so
+    $$k_i = \binom{n}{i+1} \frac{\Theta^{i+1}}{\prod_{l<i} a_l}
+      \quad\text{gives}\quad \det(pI - A + KC) = (p + \Theta)^n:$$
+    $(2\Theta, \Theta^2)$ for the vertical blocks, $(4\Theta, 6\Theta^2, 4\Theta^3 m/u_1,
+    \Theta^4 m/u_1)$ for the lateral ones.
+    """
+    a = rows(superdiagonal)
+    n = len(a) + 1
+    gain, chain = [], 1.0
+    for i in range(n):
+        gain.append(math.comb(n, i + 1) * theta ** (i + 1) / chain)
+        if i + 1 < n:
+            chain = chain * a[i]
+    return jnp.stack(jnp.broadcast_arrays(*gain))
+
+
+def canonical_observer_rhs(
+    Z_hat: Float[Array, "12"],
+    u: Float[Array, "4"],
+    y: Float[Array, "4"],
+    gain_lateral: Float[Array, "4"],
+    gain_vertical: Float[Array, "2"],
+    model: QuadrotorParams,
+) -> Float[Array, "12"]:
+    r"""Observer (eq. 7, output equation $Y = C\mathcal Z$ per erratum g) with a given gain.
+
+    $$\dot{\hat{\mathcal Z}} = A(u)\hat{\mathcal Z} + \varphi(\hat{\mathcal Z}, u)
+      - K (C\hat{\mathcal Z} - Y),$$
+    $K = \mathrm{diag}(K_1, K_2, K_3, K_4)$ with $K_1 = K_2$ = ``gain_lateral`` and
+    $K_3 = K_4$ = ``gain_vertical`` ($S^{-1} C^T$ in the paper).
+    """
+    Z_hat, y = rows(Z_hat), rows(y)
+    blocks = LATERAL_BLOCKS + VERTICAL_BLOCKS
+    gains_per_block = (gain_lateral, gain_lateral, gain_vertical, gain_vertical)
+    correction = jnp.concatenate(
+        [g * (Z_hat[blk][0] - y_i) for blk, g, y_i in zip(blocks, gains_per_block, y)]
+    )
+    return canonical_vector_field(Z_hat, u, model) - correction
 
 
 def observer_vector_field(
@@ -92,22 +164,17 @@ def observer_vector_field(
     gains: ObserverGains,
     model: QuadrotorParams,
 ) -> ObserverState:
-    r"""Observer (eq. 7, output equation $Y = C\mathcal Z$ per erratum g) and its gain (eq. 8).
-
-    $$\dot{\hat{\mathcal Z}} = A(u)\hat{\mathcal Z} + \varphi(\hat{\mathcal Z}, u)
-      - S^{-1} C^T (C\hat{\mathcal Z} - Y).$$
-    """
-    Z_hat, u, y = rows(state.Z_hat), rows(u), rows(y)
-    gain_lateral = observer_gain(state.P_lateral)
-    gain_vertical = observer_gain(state.P_vertical)
-    blocks = LATERAL_BLOCKS + VERTICAL_BLOCKS
-    gains_per_block = (gain_lateral, gain_lateral, gain_vertical, gain_vertical)
-    correction = jnp.concatenate(
-        [g * (Z_hat[blk][0] - y_i) for blk, g, y_i in zip(blocks, gains_per_block, y)]
-    )
-    Z_hat_dot = canonical_vector_field(Z_hat, u, model) - correction
+    r"""The paper's observer: eq. (7) with the gain $S^{-1} C^T = P C^T$, and $P$ by eq. (8)."""
+    u = rows(u)
     return ObserverState(
-        Z_hat=Z_hat_dot,
+        Z_hat=canonical_observer_rhs(
+            state.Z_hat,
+            u,
+            y,
+            observer_gain(state.P_lateral),
+            observer_gain(state.P_vertical),
+            model,
+        ),
         P_lateral=riccati_rhs(
             state.P_lateral, lateral_block_superdiagonal(u[0], model), gains.theta
         ),
@@ -159,6 +226,49 @@ class RiccatiObserver(AbstractObserver):
 
     def vector_field(self, state, u, y, gains, model):
         return observer_vector_field(state, u, y, gains, model)
+
+    def estimate(self, state):
+        return from_canonical(state.Z_hat)[0], attitude_trig(state.Z_hat)
+
+    def in_domain(self, state):
+        return canonical_in_domain(state.Z_hat)
+
+
+class HighGainState(eqx.Module):
+    Z_hat: Float[Array, "12"]  # estimate in canonical coordinates
+
+
+class HighGainObserver(AbstractObserver):
+    r"""The classical high-gain observer (Khalil) in the paper's canonical coordinates.
+
+    Eq. (7) with the constant-structure gain of :func:`high_gain_observer_gain` in place of
+    eq. (8)'s $S^{-1} C^T$:
+    $$\dot{\hat{\mathcal Z}} = A(u)\hat{\mathcal Z} + \varphi(\hat{\mathcal Z}, u)
+      - K_\Theta(u_1)(C\hat{\mathcal Z} - Y),$$
+    where each block of $A(u) - K_\Theta(u_1) C$ has all its eigenvalues at $-\Theta$. The
+    lateral gain depends on the thrust: it is computed from the current $u_1$, so the poles sit
+    at $-\Theta$ at every instant (frozen-time poles; $u_1$ is the controller's, held above
+    the thrust floor). At constant $u$ it is the steady state of the paper's gain (8). Its state
+    is the estimate $\hat{\mathcal Z}$ alone; estimate and domain as :class:`RiccatiObserver`.
+    """
+
+    name = "high_gain"
+
+    def initial_state(self, X_hat0, gains):
+        return HighGainState(Z_hat=to_canonical(X_hat0))
+
+    def vector_field(self, state, u, y, gains, model):
+        u = rows(u)
+        return HighGainState(
+            Z_hat=canonical_observer_rhs(
+                state.Z_hat,
+                u,
+                y,
+                high_gain_observer_gain(lateral_block_superdiagonal(u[0], model), gains.theta),
+                high_gain_observer_gain(vertical_block_superdiagonal(), gains.theta),
+                model,
+            )
+        )
 
     def estimate(self, state):
         return from_canonical(state.Z_hat)[0], attitude_trig(state.Z_hat)

@@ -1,22 +1,28 @@
-r"""Quadrotor rigid-body model (paper section 2, eqs. 1-2) and its rotor model.
+r"""Quadrotor rigid-body model (paper section 2, eqs. 1-2), its rotor model and its actuators.
 
 State ordering used everywhere in quadjax (the paper's $X = [\xi, \dot\xi, \eta, \dot\eta]$):
 
     X = [x, y, z, vx, vy, vz, phi, theta, psi, phi_dot, theta_dot, psi_dot]
 
 Inputs $u = [T, \tau_\phi, \tau_\theta, \tau_\psi]$ (total thrust and airframe torques).
+
+The paper's vehicle receives the commanded $u$ at once and without limit (``plant.actuators:
+ideal``). The other :data:`ACTUATORS` pass it through the rotors: the rotor mixer, speed limits
+and, for ``lagged``, first-order motors. They and the linear drag (:data:`AERODYNAMICS`) are not
+in the paper's model, so the observer and controller do not know them.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import abc
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..settings import setting
-from .linalg import rows
+from ..settings import Choice, setting
+from .linalg import dot, matrix_rows, rows
 
 STATE_NAMES = (
     "x", "y", "z", "vx", "vy", "vz",
@@ -31,8 +37,14 @@ class QuadrotorParams(eqx.Module):
     """Physical parameters of a quadrotor (all leaves, so they can be swept and differentiated).
 
     The same type describes the true plant (``plant.*``) and the model the observer and
-    controller believe in (``model.*``); they differ under model mismatch.
+    controller believe in (``model.*``); they differ under model mismatch. The rotor limits and
+    the motors' time constant act only through the actuator model ``plant.actuators`` selects
+    (:data:`ACTUATORS`; ``ideal`` uses none of them), the drag only through ``plant.aerodynamics``
+    (:data:`AERODYNAMICS`). The observer and controller know none of them: these
+    :attr:`PLANT_ONLY` fields are not ``model.*`` keys, the model's copies are the plant's.
     """
+
+    PLANT_ONLY: ClassVar[tuple[str, ...]] = ("omega_min", "omega_max", "motor_tau", "drag")
 
     g: Float[Array, ""] = setting(9.81, "gravity (m/s^2)", gt=0)
     m: Float[Array, ""] = setting(0.56, "mass (kg)", gt=0)
@@ -45,6 +57,22 @@ class QuadrotorParams(eqx.Module):
     kappa: Float[Array, ""] = setting(
         1.14e-7, "rotor drag-torque coefficient, Q_i = kappa w_i^2 (N m s^2)", gt=0
     )
+    # Not in the paper's model: the true vehicle's only (PLANT_ONLY). A 0.56 kg vehicle with
+    # b = 2.98e-6 hovers at sqrt(m g / 4b) = 677 rad/s: 1200 rad/s is 1.77 times that, a
+    # thrust-to-weight ratio of 3.1; idle 0 as in RotorPy (the rotors may stop, not reverse).
+    omega_min: Float[Array, ""] = setting(
+        0.0, "lowest rotor speed of limited and lagged actuators (rad/s)", ge=0
+    )
+    omega_max: Float[Array, ""] = setting(
+        1200.0, "highest rotor speed of limited and lagged actuators (rad/s)", gt=0
+    )
+    motor_tau: Float[Array, ""] = setting(
+        0.02, "time constant of lagged actuators' motors, keep it above sim.dt (s)", gt=0
+    )
+    drag: Float[Array, ""] = setting(
+        0.0, "linear aerodynamic drag, force -drag * velocity, with aerodynamics linear (N s/m)",
+        ge=0,
+    )  # fmt: skip
 
     @property
     def a_coeffs(self) -> tuple[Float[Array, ""], ...]:
@@ -128,11 +156,17 @@ def rotation_matrix(eta: Float[Array, "3"]) -> Float[Array, "3 3"]:
     )
 
 
+def aerodynamic_drag(velocity: Float[Array, "3"], drag) -> Float[Array, "3"]:
+    r"""Linear aerodynamic drag on the airframe, $F_D = -D\,\dot\xi$ ($D$: ``plant.drag``)."""
+    return -drag * velocity
+
+
 def plant_vector_field(
     X: Float[Array, "12"],
     u: Float[Array, "4"],
     params: QuadrotorParams,
     disturbance: Disturbance | None = None,
+    drag=None,
 ) -> Float[Array, "12"]:
     r"""Quadrotor dynamics, eqs. (1)-(2).
 
@@ -141,7 +175,9 @@ def plant_vector_field(
       \ddot\theta = a_2\dot\phi\dot\psi + b_2 u_3,\;
       \ddot\psi = a_3\dot\theta\dot\phi + b_3 u_4.$$
 
-    An optional :class:`Disturbance` adds $F/m$ to $\ddot\xi$ and $b_i\tau_{d,i}$ to $\ddot\eta$.
+    An optional :class:`Disturbance` adds $F/m$ to $\ddot\xi$ and $b_i\tau_{d,i}$ to $\ddot\eta$;
+    an optional ``drag`` coefficient $D$ adds :func:`aerodynamic_drag` $/m$ to $\ddot\xi$ (not in
+    the paper).
     """
     X, u = rows(X), rows(u)
     phi_dot, theta_dot, psi_dot = X[9:12]
@@ -158,6 +194,8 @@ def plant_vector_field(
     if disturbance is not None:
         accel = accel + disturbance.force / params.m
         angular_accel = angular_accel + jnp.stack(params.b_coeffs) * disturbance.torque
+    if drag is not None:
+        accel = accel + aerodynamic_drag(jnp.stack(X[3:6]), drag) / params.m
     return jnp.concatenate([jnp.stack(X[3:6]), accel, jnp.stack(X[9:12]), angular_accel])
 
 
@@ -184,9 +222,33 @@ def rotor_mixer(params: QuadrotorParams) -> Float[Array, "4 4"]:
     )
 
 
+def inputs_from_squared_speeds(omega_sq: Float[Array, "4"], params: QuadrotorParams):
+    r"""Thrust and torques $u = M\,\omega^2$ (:func:`rotor_mixer`) of squared rotor speeds."""
+    return jnp.stack([dot(row, omega_sq) for row in matrix_rows(rotor_mixer(params))])
+
+
 def inputs_from_rotor_speeds(omega: Float[Array, "4"], params: QuadrotorParams):
     """Thrust and torques $u$ produced by rotor speeds $\\omega$ (rad/s), section 2."""
-    return rotor_mixer(params) @ omega**2
+    return inputs_from_squared_speeds(omega**2, params)
+
+
+def squared_speeds_from_inputs(u: Float[Array, "4"], params: QuadrotorParams):
+    r"""$\omega^2 = M^{-1} u$, the inverse of :func:`rotor_mixer` in closed form:
+
+    $$\omega_{1,3}^2 = \frac{T}{4b} \mp \frac{\tau_\theta}{2db} - \frac{\tau_\psi}{4\kappa},
+      \qquad
+      \omega_{2,4}^2 = \frac{T}{4b} \pm \frac{\tau_\phi}{2db} + \frac{\tau_\psi}{4\kappa}.$$
+
+    Some $\omega_i^2$ are negative where $u$ needs a rotor to spin backwards.
+    """
+    T, tau_phi, tau_theta, tau_psi = rows(u)
+    b, d, k = params.b, params.d, params.kappa
+    collective, yaw = T / (4 * b), tau_psi / (4 * k)
+    roll, pitch = tau_phi / (2 * d * b), tau_theta / (2 * d * b)
+    return jnp.stack(
+        [collective - pitch - yaw, collective + roll + yaw, collective + pitch - yaw,
+         collective - roll + yaw]
+    )  # fmt: skip
 
 
 def rotor_speeds_from_inputs(u: Float[Array, "4"], params: QuadrotorParams):
@@ -195,5 +257,149 @@ def rotor_speeds_from_inputs(u: Float[Array, "4"], params: QuadrotorParams):
     Returns ``(omega, feasible)``; ``feasible`` is False where some $\omega_i^2 < 0$ would be
     needed (a rotor would have to spin backwards), and those speeds are reported as 0.
     """
-    omega_sq = jnp.linalg.solve(rotor_mixer(params), u)
-    return jnp.sqrt(jnp.maximum(omega_sq, 0.0)), jnp.all(omega_sq >= 0.0)
+    omega_sq = squared_speeds_from_inputs(u, params)
+    return jnp.sqrt(jnp.maximum(omega_sq, 0.0)), jnp.all(omega_sq >= 0.0, axis=0)
+
+
+def clip_squared_speeds(omega_sq: Float[Array, "4"], plant: QuadrotorParams):
+    r"""Rotor speed limits: $\mathrm{clip}(\omega_i^2, \omega_{min}^2, \omega_{max}^2)$ per rotor,
+    and whether some rotor is at a limit ($\omega_i^2$ outside the interval)."""
+    low, high = plant.omega_min**2, plant.omega_max**2
+    clipped = jnp.clip(omega_sq, low, high)
+    return clipped, jnp.any((omega_sq < low) | (omega_sq > high), axis=0)
+
+
+def commanded_squared_speeds(u, plant: QuadrotorParams, model: QuadrotorParams):
+    r"""The squared rotor speeds a command $u$ gets: the flight computer allocates it with the
+    mixer it believes in, $M_{model}^{-1} u$ (:func:`squared_speeds_from_inputs`), and the
+    rotors reach those speeds within their limits (:func:`clip_squared_speeds` of the plant).
+    Returns them and whether some rotor is at a limit."""
+    return clip_squared_speeds(squared_speeds_from_inputs(u, model), plant)
+
+
+def _sqrt_at_zero_safe(x):
+    """$\\sqrt{x}$ for $x \\ge 0$ whose derivative at 0 is 0 (not infinite, which would turn a
+    clipped rotor's zero derivative into a NaN gradient)."""
+    positive = x > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
+def motor_lag(omega_cmd: Float[Array, "4"], omega: Float[Array, "4"], plant: QuadrotorParams):
+    r"""First-order motors: $\dot\omega_i = (\omega_{cmd,i} - \omega_i)/\tau_m$
+    ($\tau_m$: ``plant.motor_tau``), so a step of the command is followed as
+    $1 - e^{-t/\tau_m}$."""
+    return (omega_cmd - omega) / plant.motor_tau
+
+
+ACTUATORS: dict[str, type] = {}  # name -> class, filled by subclassing
+
+
+class AbstractActuators(Choice, eqx.Module):
+    """How the controller's commanded $u$ reaches the rigid body; ``plant.actuators`` names it.
+
+    A subclass with a ``name`` is registered in :data:`ACTUATORS`. Its methods take one
+    trajectory's arrays or a batch in trailing axes; ``omega`` is the rotors' state (None
+    without one), ``plant`` the true vehicle, ``model`` what the flight computer believes.
+    """
+
+    has_rotor_states: ClassVar[bool] = False  # the rotor speeds are states of the plant
+
+    registry = ACTUATORS
+
+    def initial_rotor_speeds(self, plant: QuadrotorParams, model: QuadrotorParams):
+        """The rotor states at t = 0 (None without rotor states)."""
+        return None
+
+    @abc.abstractmethod
+    def delivered_inputs(self, u, omega, plant, model) -> Float[Array, "4"]:
+        """The thrust and torques the rigid body receives for the command ``u``."""
+
+    def rotor_acceleration(self, u, omega, plant, model):
+        r"""$\dot\omega$ of the rotor states (None without rotor states)."""
+        return None
+
+    def saturated(self, u, plant, model):
+        """Whether the command ``u`` puts some rotor at a speed limit."""
+        return jnp.zeros(jnp.shape(u)[1:], bool)
+
+
+class IdealActuators(AbstractActuators):
+    """The paper's vehicle: $u$ is delivered at once and without limit."""
+
+    name = "ideal"
+
+    def delivered_inputs(self, u, omega, plant, model):
+        return u
+
+
+class LimitedActuators(AbstractActuators):
+    r"""Instant rotors with speed limits: the body receives $M_{plant}\,\omega^2$ of the
+    clipped commanded speeds (:func:`commanded_squared_speeds`)."""
+
+    name = "limited"
+
+    def delivered_inputs(self, u, omega, plant, model):
+        return inputs_from_squared_speeds(commanded_squared_speeds(u, plant, model)[0], plant)
+
+    def saturated(self, u, plant, model):
+        return commanded_squared_speeds(u, plant, model)[1]
+
+
+class LaggedActuators(AbstractActuators):
+    r"""Rotor speeds as states (:func:`motor_lag`) following the clipped commanded speeds; the
+    body receives $M_{plant}\,\omega^2$ of the rotors' actual speeds. They start at the
+    commanded speeds of the model's hover thrust $m g$ (no torque)."""
+
+    name = "lagged"
+    has_rotor_states = True
+
+    def initial_rotor_speeds(self, plant, model):
+        zero = jnp.zeros_like(model.m)
+        hover = jnp.stack([model.m * model.g, zero, zero, zero])
+        return _sqrt_at_zero_safe(commanded_squared_speeds(hover, plant, model)[0])
+
+    def delivered_inputs(self, u, omega, plant, model):
+        return inputs_from_rotor_speeds(omega, plant)
+
+    def rotor_acceleration(self, u, omega, plant, model):
+        omega_cmd = _sqrt_at_zero_safe(commanded_squared_speeds(u, plant, model)[0])
+        return motor_lag(omega_cmd, omega, plant)
+
+    def saturated(self, u, plant, model):
+        return commanded_squared_speeds(u, plant, model)[1]
+
+
+AERODYNAMICS: dict[str, type] = {}  # name -> class, filled by subclassing
+
+
+class AbstractAerodynamics(Choice, eqx.Module):
+    """The aerodynamic force on the airframe; ``plant.aerodynamics`` names it.
+
+    A subclass with a ``name`` is registered in :data:`AERODYNAMICS`. A static choice, so that
+    the paper's vehicle (``none``) compiles to the very program it always did (a traced zero
+    drag would give the same numbers only to rounding: XLA fuses the loop differently).
+    """
+
+    registry = AERODYNAMICS
+
+    @abc.abstractmethod
+    def drag_coefficient(self, plant: QuadrotorParams):
+        """The ``drag`` argument of :func:`plant_vector_field` (None: no aerodynamic force)."""
+
+
+class NoAerodynamics(AbstractAerodynamics):
+    """The paper's vehicle: no aerodynamic force (``plant.drag`` is not used)."""
+
+    name = "none"
+
+    def drag_coefficient(self, plant):
+        return None
+
+
+class LinearDrag(AbstractAerodynamics):
+    """:func:`aerodynamic_drag` with the coefficient ``plant.drag``."""
+
+    name = "linear"
+
+    def drag_coefficient(self, plant):
+        return plant.drag

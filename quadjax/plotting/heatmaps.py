@@ -7,6 +7,7 @@ trajectory figures.
 from __future__ import annotations
 
 import itertools
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from ..analysis.cells import CellTable, cell_table, dim_of, grid_dims
+from ..analysis.cells import VARIANT, CellTable, cell_table, dim_of, grid_dims
 from ..analysis.datasets import metric_units
 
 DPI = 120
@@ -59,7 +60,20 @@ def axis_values(ds: xr.Dataset, dim: str) -> tuple[np.ndarray, str]:
     """Values plotted along a grid dimension, and their label (the dimension's key)."""
     if dim in ds.coords and np.issubdtype(ds[dim].dtype, np.number):
         return np.asarray(ds[dim].values, float), dim
+    if dim in ds.coords:  # labels (the variants): one evenly spaced position each
+        return np.arange(ds.sizes[dim], dtype=float), dim
     return np.arange(ds.sizes[dim], dtype=float), f"{dim} (index)"
+
+
+def tick_labels(ds: xr.Dataset, dim: str, values) -> list[str]:
+    """Tick labels along a grid dimension: its labels, else its values."""
+    if dim in ds.coords and not np.issubdtype(ds[dim].dtype, np.number):
+        return [str(v) for v in ds[dim].values]
+    return [f"{v:.3g}" for v in values]
+
+
+def is_categorical(ds: xr.Dataset, dim: str) -> bool:
+    return dim in ds.coords and not np.issubdtype(ds[dim].dtype, np.number)
 
 
 def _values(table: CellTable, quantity: str) -> tuple[np.ndarray, str, Normalize]:
@@ -106,7 +120,8 @@ def heatmap_figure(ds: xr.Dataset, table: CellTable, quantity: str) -> Figure:
     x_dim, y_dim = table.axes
     x, x_label = axis_values(table.cells, x_dim)
     y, y_label = axis_values(table.cells, y_dim)
-    x_log, y_log = is_log_spaced(x), is_log_spaced(y)
+    x_log = is_log_spaced(x) and not is_categorical(table.cells, x_dim)
+    y_log = is_log_spaced(y) and not is_categorical(table.cells, y_dim)
     values, bar_label, norm = _values(table, quantity)  # (x, y)
     figure = Figure(figsize=(7.5, 5.5), layout="constrained")
     axes = figure.subplots()
@@ -117,8 +132,10 @@ def heatmap_figure(ds: xr.Dataset, table: CellTable, quantity: str) -> Figure:
     figure.colorbar(mesh, ax=axes, label=bar_label)
     axes.set_xscale("log" if x_log else "linear")
     axes.set_yscale("log" if y_log else "linear")
-    axes.set_xticks(x, [f"{v:.3g}" for v in x], minor=False)
-    axes.set_yticks(y, [f"{v:.3g}" for v in y], minor=False)
+    axes.set_xticks(x, tick_labels(table.cells, x_dim, x), minor=False)
+    axes.set_yticks(y, tick_labels(table.cells, y_dim, y), minor=False)
+    if is_categorical(table.cells, x_dim):
+        axes.tick_params(axis="x", labelrotation=15)
     axes.minorticks_off()
     axes.set_xlabel(x_label)
     axes.set_ylabel(y_label)
@@ -177,9 +194,11 @@ def line_figure(ds: xr.Dataset, table: CellTable, quantity: str) -> Figure:
             axes.axhline(level, linestyle="--", linewidth=0.8, color="grey")
         axes.set_ylim(-0.02, 1.02)
         axes.legend(fontsize="small")
-    if is_log_spaced(x):
+    if is_log_spaced(x) and not is_categorical(table.cells, x_dim):
         axes.set_xscale("log")
-    axes.set_xticks(x, [f"{v:.3g}" for v in x])
+    axes.set_xticks(x, tick_labels(table.cells, x_dim, x))
+    if is_categorical(table.cells, x_dim):
+        axes.tick_params(axis="x", labelrotation=15)
     axes.minorticks_off()
     axes.set_xlabel(x_label)
     axes.set_ylabel(y_label)
@@ -241,13 +260,24 @@ def plot_cells(
         groups = [[x, y]]
     if quantities is None:
         quantities = ["success", "diverged"] + (["median", "p95"] if metric else [])
+    # The variants are designs, not samples: a figure without them as an axis is drawn per variant.
+    facets = [None]
+    if VARIANT in free:
+        facets = [str(label) for label in ds[VARIANT].values]
     written = []
-    for axes in groups:
-        table = cell_table(ds, axes, where, metric, confidence, levels, **thresholds)
+    for axes, facet in itertools.product(groups, facets):
+        facet_where = dict(where or {})
+        if facet is not None and VARIANT not in axes:
+            facet_where[VARIANT] = facet
+        elif facet is not None and facet != facets[0]:
+            continue  # the variant is an axis of this figure: drawn once
+        table = cell_table(ds, axes, facet_where, metric, confidence, levels, **thresholds)
         for quantity in quantities:
             draw = heatmap_figure if len(axes) == 2 else line_figure
             figure = draw(ds, table, quantity)
             name = figure_name(quantity, table.axes, metric)
+            if VARIANT in facet_where and VARIANT not in (where or {}):
+                name += "__" + re.sub(r"[^A-Za-z0-9_.=-]+", "_", facet)
             paths = [out_dir / f"{name}.{ext}" for ext in dict.fromkeys([fmt, *also])]
             FigureCanvasAgg(figure)
             for path in paths:

@@ -55,8 +55,13 @@ def table_html(frame: pd.DataFrame, text_columns=()) -> str:
     return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
 
 
+def _value_text(value) -> str:
+    """A coordinate value as text: a number, or a label (the variants)."""
+    return f"{value:g}" if isinstance(value, int | float | np.number) else str(value)
+
+
 def _values_text(values) -> str:
-    return ", ".join(f"{v:g}" for v in values)
+    return ", ".join(_value_text(v) for v in values)
 
 
 def describe(table: CellTable, quantity: str) -> str:
@@ -89,14 +94,18 @@ def describe(table: CellTable, quantity: str) -> str:
         rate = cells["success_rate"].values
         best = np.unravel_index(np.nanargmax(rate), rate.shape)
         where = ", ".join(
-            f"{a} = {float(cells[a].values[i]):g}" for a, i in zip(axes, best) if a in cells.coords
+            f"{a} = {_value_text(cells[a].values[i])}"
+            for a, i in zip(axes, best)
+            if a in cells.coords
         )
         return sentence + f". The highest rate, {rate[best]:.2f}, is at {where}."
     if quantity == "diverged":
         rate = cells["diverged_rate"].values
         worst = np.unravel_index(np.nanargmax(rate), rate.shape)
         where = ", ".join(
-            f"{a} = {float(cells[a].values[i]):g}" for a, i in zip(axes, worst) if a in cells.coords
+            f"{a} = {_value_text(cells[a].values[i])}"
+            for a, i in zip(axes, worst)
+            if a in cells.coords
         )
         share = float(np.mean(rate > 0.5))
         return (

@@ -25,11 +25,22 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
-from ..model.controller import SWITCHING_LAWS, ControllerGains, sliding_mode_control
+from ..model.controller import (
+    CONTROLLERS,
+    SWITCHING_LAWS,
+    AbstractController,
+    ControllerGains,
+    sliding_mode_control,
+    tracking_errors,
+)
 from ..model.linalg import rows
 from ..model.observer import OBSERVERS, AbstractObserver, ObserverGains, ObserverState
 from ..model.plant import (
+    ACTUATORS,
+    AERODYNAMICS,
     OUTPUT_INDICES,
+    AbstractActuators,
+    AbstractAerodynamics,
     Disturbance,
     QuadrotorParams,
     attitude_of,
@@ -58,6 +69,10 @@ class AbstractFeedback(Choice, eqx.Module):
     def controller_input(self, state: ClosedLoopState, observer: AbstractObserver):
         """The state the controller acts on, with the sines and cosines of its attitude."""
 
+    @abc.abstractmethod
+    def tracked_output(self, state: ClosedLoopState, y):
+        """The outputs (x, y, z, psi) whose error an integral surface integrates."""
+
 
 class OutputFeedback(AbstractFeedback):
     """The paper's output feedback: the controller acts on the observer's estimate."""
@@ -68,6 +83,9 @@ class OutputFeedback(AbstractFeedback):
     def controller_input(self, state, observer):
         return observer.estimate(state.observer)
 
+    def tracked_output(self, state, y):
+        return y
+
 
 class StateFeedback(AbstractFeedback):
     """The controller acts on the true state (a reference for the separation principle)."""
@@ -77,6 +95,9 @@ class StateFeedback(AbstractFeedback):
 
     def controller_input(self, state, observer):
         return state.X, attitude_of(state.X)
+
+    def tracked_output(self, state, y):
+        return measured_output(state.X)
 
 
 def _choice(registry: dict) -> type:
@@ -90,7 +111,9 @@ class SimSpec:
     Built by :meth:`quadjax.Scenario.spec`; each field's scenario key, default and meaning are
     declared here. Discrete choices are names in their registries (:data:`SOLVERS`,
     :data:`~quadjax.model.controller.SWITCHING_LAWS`, :data:`FEEDBACKS`,
-    :data:`~quadjax.model.reference.REFERENCES`, :data:`~quadjax.model.observer.OBSERVERS`).
+    :data:`~quadjax.model.reference.REFERENCES`, :data:`~quadjax.model.observer.OBSERVERS`,
+    :data:`~quadjax.model.controller.CONTROLLERS`, :data:`~quadjax.model.plant.ACTUATORS`,
+    :data:`~quadjax.model.plant.AERODYNAMICS`).
     """
 
     t_final: float = setting(10.0, "horizon (s)", section="sim", gt=0)
@@ -108,6 +131,10 @@ class SimSpec:
     switching: str = setting(
         "tanh", "switching law sw(sigma)", section="controller", yaml_type=_choice(SWITCHING_LAWS)
     )
+    controller: str = setting(
+        "smc", "sliding-mode law (smc: the paper's dynamic SMC)",
+        section="controller", key="kind", yaml_type=_choice(CONTROLLERS),
+    )  # fmt: skip
     feedback: str = setting(
         "output", "output: the controller uses the estimates (the paper); state: true states",
         section="controller", yaml_type=_choice(FEEDBACKS),
@@ -119,6 +146,15 @@ class SimSpec:
     observer: str = setting(
         "riccati", "state observer", section="observer", key="kind", yaml_type=_choice(OBSERVERS)
     )
+    actuators: str = setting(
+        "ideal", "actuator model (ideal: the paper's, u delivered at once and unlimited; "
+        "limited: rotor speed limits; lagged: limits and first-order motors)",
+        section="plant", yaml_type=_choice(ACTUATORS),
+    )  # fmt: skip
+    aerodynamics: str = setting(
+        "none", "aerodynamic force (none: the paper's; linear: drag -plant.drag * velocity)",
+        section="plant", yaml_type=_choice(AERODYNAMICS),
+    )  # fmt: skip
     sample_and_hold: bool = setting(
         False, "true: the observer sees Y(t_k) + n_k held; false: Y(t) + n_k",
         section="sensor", yaml_type=bool,
@@ -142,8 +178,20 @@ class SimSpec:
         return AbstractObserver.named(self.observer)
 
     @property
+    def controller_law(self) -> AbstractController:
+        return AbstractController.named(self.controller)
+
+    @property
     def feedback_law(self) -> AbstractFeedback:
         return AbstractFeedback.named(self.feedback)
+
+    @property
+    def actuator_model(self) -> AbstractActuators:
+        return AbstractActuators.named(self.actuators)
+
+    @property
+    def aerodynamic_model(self) -> AbstractAerodynamics:
+        return AbstractAerodynamics.named(self.aerodynamics)
 
 
 class ClosedLoopParams(eqx.Module):
@@ -177,23 +225,49 @@ class ClosedLoopState(eqx.Module):
     X: Float[Array, "12"]  # true plant state
     observer: ObserverState  # the observer's state (a PyTree of its own kind)
     thrust: Float[Array, "2"]  # dynamic extension (u1, u1_dot), eq. (9)
+    controller: Float[Array, "4"] | None = None  # the sliding law's own states, if it has any
+    rotors: Float[Array, "4"] | None = None  # rotor speeds (rad/s), with lagged actuators
 
 
 def initial_state(params: ClosedLoopParams, spec: SimSpec) -> ClosedLoopState:
     """$X(0)$, the observer's initial state for $\\hat X_0$ (for the paper's:
-    $\\hat{\\mathcal Z}(0) = \\Phi(\\hat X_0)$, $P(0) = S_0^{-1} I$), and
-    $(u_1, \\dot u_1)(0) = (m g, 0)$ (the model's hover)."""
+    $\\hat{\\mathcal Z}(0) = \\Phi(\\hat X_0)$, $P(0) = S_0^{-1} I$),
+    $(u_1, \\dot u_1)(0) = (m g, 0)$ (the model's hover), the sliding law's own states for
+    the tracking errors the controller sees at t = 0, and the rotor speeds of lagged actuators
+    (those the model's hover thrust commands)."""
     model = params.model
-    return ClosedLoopState(
+    state = ClosedLoopState(
         X=params.X0,
         observer=spec.observer_kind.initial_state(params.X_hat0, params.observer),
         thrust=jnp.stack([model.m * model.g, jnp.zeros_like(model.m)]),
+        rotors=spec.actuator_model.initial_rotor_speeds(params.plant, model),
+    )
+    law = spec.controller_law
+    if not law.has_internal_state:
+        return state
+    xi_ref, psi_ref = reference_derivatives(0.0, params.reference, spec.reference)
+    X, att = spec.feedback_law.controller_input(state, spec.observer_kind)
+    u1, u1_dot = rows(state.thrust)
+    errors = tracking_errors(X, att, u1, u1_dot, xi_ref, psi_ref, model)
+    return ClosedLoopState(
+        X=state.X,
+        observer=state.observer,
+        thrust=state.thrust,
+        controller=law.initial_internal_state(*errors, params.controller),
+        rotors=state.rotors,
     )
 
 
-def control(t, state: ClosedLoopState, params: ClosedLoopParams, spec: SimSpec):
-    """Reference at t and the controller's output for the current state."""
+def control(t, state: ClosedLoopState, params: ClosedLoopParams, spec: SimSpec, y=None):
+    """Reference at t and the controller's output for the current state and measurement ``y``
+    (None: the integral surfaces integrate the error of the state the controller acts on)."""
     xi_ref, psi_ref = reference_derivatives(t, params.reference, spec.reference)
+    output_error = None
+    if y is not None and spec.controller_law.has_internal_state:
+        tracked = rows(spec.feedback_law.tracked_output(state, y))
+        output_error = jnp.stack(
+            [*(a - b for a, b in zip(tracked[:3], rows(xi_ref[0]))), tracked[3] - psi_ref[0]]
+        )
     # Divisions by u1 are kept finite; a thrust under the floor is flagged at the next sample.
     u1, u1_dot = rows(state.thrust)
     thrust = jnp.stack([jnp.maximum(u1, thrust_floor(params)), u1_dot])
@@ -205,6 +279,9 @@ def control(t, state: ClosedLoopState, params: ClosedLoopParams, spec: SimSpec):
         params.controller,
         params.model,
         spec.switching,
+        spec.controller,
+        state.controller,
+        output_error,
     )
     return out, xi_ref, psi_ref
 
@@ -219,18 +296,25 @@ def closed_loop_vector_field(t, state: ClosedLoopState, args) -> ClosedLoopState
     r"""The augmented system of eq. (25) plus the dynamic extension (9), with a held measurement.
 
     ``args = (params, held_output, noise, spec)``; the observer sees
-    $Y(t) + n_k$ (or the held $Y(t_k) + n_k$ with ``sample_and_hold``).
+    $Y(t) + n_k$ (or the held $Y(t_k) + n_k$ with ``sample_and_hold``). The observer and the
+    controller use the commanded $u$; the vehicle receives what ``spec.actuators`` delivers of
+    it, and the aerodynamic force of ``spec.aerodynamics``.
     """
     params, held_output, noise, spec = args
-    out, _, _ = control(t, state, params, spec)
     X = rows(state.X)
     y = held_output if spec.sample_and_hold else measured_output(X) + noise
+    out, _, _ = control(t, state, params, spec, y)
+    actuators, plant = spec.actuator_model, params.plant
+    delivered = actuators.delivered_inputs(out.u, state.rotors, plant, params.model)
+    drag = spec.aerodynamic_model.drag_coefficient(plant)
     return ClosedLoopState(
-        X=plant_vector_field(X, out.u, params.plant, params.disturbance),
+        X=plant_vector_field(X, delivered, plant, params.disturbance, drag),
         observer=spec.observer_kind.vector_field(
             state.observer, out.u, y, params.observer, params.model
         ),
         thrust=jnp.stack([rows(state.thrust)[1], out.u1_ddot]),
+        controller=out.internal_dot,
+        rotors=actuators.rotor_acceleration(out.u, state.rotors, plant, params.model),
     )
 
 
@@ -319,9 +403,11 @@ def _sample_step(carry: LoopCarry, t, noise_k, params: ClosedLoopParams, state0,
     safe_state = jax.tree.map(lambda a, b: jnp.where(alive, a, b), state, state0)
     out, xi_ref, psi_ref = control(t, safe_state, params, spec)
     X_hat = spec.observer_kind.estimate(safe_state.observer)[0]
+    saturated = spec.actuator_model.saturated(out.u, params.plant, params.model)
     sample = metrics_lib.Sample(
         t=t, X=safe_state.X, X_hat=X_hat, u=out.u,
         xi_ref=xi_ref[0], psi_ref=psi_ref[0], hover_thrust=params.model.m * params.model.g,
+        saturated=saturated,
     )  # fmt: skip
     new_acc = metrics_lib.update(carry.metrics, sample, params.metrics, spec.period)
     carry = LoopCarry(
@@ -341,6 +427,10 @@ def _sample_step(carry: LoopCarry, t, noise_k, params: ClosedLoopParams, state0,
                 "X": safe_state.X,
                 "X_hat": X_hat,
                 "u": out.u,
+                # what the vehicle receives of u (u itself with ideal actuators)
+                "u_delivered": spec.actuator_model.delivered_inputs(
+                    out.u, safe_state.rotors, params.plant, params.model
+                ),
                 "sigma": out.sigma,
                 "y_meas": held_output,
                 "reference": jnp.concatenate([xi_ref[0], psi_ref[:1]]),

@@ -49,6 +49,7 @@ class Sample(eqx.Module):
     xi_ref: Float[Array, "3"]
     psi_ref: Float[Array, ""]
     hover_thrust: Float[Array, ""]
+    saturated: Bool[Array, ""]  # the command puts some rotor at a speed limit
 
 
 class MetricAccumulator(eqx.Module):
@@ -73,6 +74,8 @@ class MetricAccumulator(eqx.Module):
     final_position_error: Float[Array, ""]
     final_yaw_error: Float[Array, ""]
     previous_u: Float[Array, "4"]
+    n_samples: Float[Array, ""]  # samples recorded (up to the divergence)
+    n_saturated: Float[Array, ""]  # those with some rotor at a speed limit
 
 
 def init(dtype=jnp.float64) -> MetricAccumulator:
@@ -84,7 +87,7 @@ def init(dtype=jnp.float64) -> MetricAccumulator:
         last_outside_position=zero, last_outside_yaw=zero,
         peak_tilt=zero, peak_thrust=zero, min_thrust=jnp.full((), jnp.inf, dtype),
         peak_torque=zero, final_position_error=zero, final_yaw_error=zero,
-        previous_u=jnp.full((4,), jnp.nan, dtype),
+        previous_u=jnp.full((4,), jnp.nan, dtype), n_samples=zero, n_saturated=zero,
     )  # fmt: skip
 
 
@@ -134,6 +137,8 @@ def update(
         final_position_error=position_error,
         final_yaw_error=yaw_error,
         previous_u=s.u,
+        n_samples=acc.n_samples + 1.0,
+        n_saturated=acc.n_saturated + s.saturated.astype(acc.n_saturated.dtype),
     )
 
 
@@ -155,7 +160,13 @@ METRIC_UNITS = {
     "peak_torque": "N m",
     "control_effort": "N^2 s (thrust about hover) + (N m)^2 s",
     "chattering": "N m/s (torque total variation per second, final window)",
+    "saturation_fraction": "1 (share of the samples, up to any divergence, with a rotor at a limit)",
 }
+"""Metrics, NaN for a diverged trajectory, except those of :data:`FINITE_METRICS`."""
+
+FINITE_METRICS = ("saturation_fraction",)
+"""Metrics of :data:`METRIC_UNITS` measured up to the divergence, so finite for every trajectory
+(a run that saturates and then diverges is what they are for)."""
 
 
 SURVIVAL_METRICS = {
@@ -188,9 +199,12 @@ def finalize(
     settings: MetricSettings,
     period: float,
 ) -> dict[str, Array]:
-    """Metric values (keys of :data:`METRIC_UNITS`), NaN for a diverged trajectory (invalid),
-    and, finite for every trajectory, ``survival_time`` and each of the :data:`COST_TERMS` as
-    ``NAME_survived``."""
+    """Metric values (keys of :data:`METRIC_UNITS`), NaN for a diverged trajectory (invalid)
+    except the :data:`FINITE_METRICS`, and, finite for every trajectory, ``survival_time`` and
+    each of the :data:`COST_TERMS` as ``NAME_survived``.
+
+    ``saturation_fraction`` is the share of the sensor samples, up to any divergence, at which
+    the command put some rotor at a speed limit (0 with ideal actuators)."""
     n = jnp.maximum(acc.n_window, 1.0)
     window_duration = jnp.maximum(t_final - settings.transient, period)
 
@@ -216,6 +230,7 @@ def finalize(
         "peak_torque": acc.peak_torque,
         "control_effort": acc.effort,
         "chattering": acc.chattering / window_duration,
+        "saturation_fraction": acc.n_saturated / jnp.maximum(acc.n_samples, 1.0),
     }
     survived = {
         "ise_position": acc.ise_position,
@@ -224,7 +239,9 @@ def finalize(
         "chattering": acc.chattering / window_duration,
         "ise_estimation": acc.ise_estimation,
     }
-    values = {k: jnp.where(diverged, jnp.nan, v) for k, v in values.items()}
+    values = {
+        k: v if k in FINITE_METRICS else jnp.where(diverged, jnp.nan, v) for k, v in values.items()
+    }
     values["survival_time"] = jnp.where(diverged, divergence_time, t_final)
     values.update({f"{name}_survived": survived[name] for name in COST_TERMS})
     return values

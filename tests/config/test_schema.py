@@ -10,6 +10,7 @@ from quadjax.config import scenario as schema
 from quadjax.config.study import STATIC_KEYS
 from quadjax.model.controller import SWITCHING_LAWS
 from quadjax.model.observer import OBSERVERS
+from quadjax.model.plant import QuadrotorParams
 from quadjax.model.reference import REFERENCES
 from quadjax.settings import declared_settings, undeclared_fields
 from quadjax.simulation.closed_loop import FEEDBACKS, SimSpec
@@ -38,7 +39,9 @@ def test_every_key_of_a_section_comes_from_a_declaration(section):
 def test_the_model_section_mirrors_the_plant_with_plant_defaults():
     plant = schema.SECTION_MODELS["plant"].model_fields
     model = schema.SECTION_MODELS["model"].model_fields
-    assert set(plant) == set(model)
+    # The actuators' numbers and the static choices belong to the vehicle alone.
+    assert set(model) == set(declared_settings(QuadrotorParams)) - set(QuadrotorParams.PLANT_ONLY)
+    assert set(model) < set(plant) and {"omega_max", "actuators"} <= set(plant) - set(model)
     assert all(field.default is None for field in model.values())
     scenario = quadjax.Scenario.from_mapping({"plant.m": 0.7, "model.Ix": 0.02})
     values = scenario.model_values()
@@ -58,7 +61,7 @@ def test_discrete_choices_are_their_registries():
     assert (
         literal_choices("reference", "kind") == set(REFERENCES) == {"setpoint", "helix", "figure8"}
     )
-    assert literal_choices("observer", "kind") == set(OBSERVERS) == {"riccati"}
+    assert literal_choices("observer", "kind") == set(OBSERVERS) == {"riccati", "high_gain", "ekf"}
     assert literal_choices("sim", "solver") == set(SOLVERS)
 
 

@@ -53,8 +53,8 @@ def reference(study_file, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cli_env(tmp_path_factory):
-    env = dict(os.environ, QUADJAX_CACHE_DIR=str(tmp_path_factory.mktemp("jax-cache")))
+def cli_env():
+    env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     return env
 

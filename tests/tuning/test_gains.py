@@ -86,4 +86,6 @@ def test_tunable_keys_are_the_positive_gains_and_the_poles():
     assert set(tunable_keys()) == {
         "observer.theta", "observer.S0", "controller.k_xi", "controller.k_psi", "controller.k0",
         "controller.poles_xi", "controller.pole_psi",
+        "observer.ekf_accel_noise", "observer.ekf_angular_accel_noise",
+        "observer.ekf_measurement_noise", "observer.ekf_initial_std",
     }  # fmt: skip
