@@ -21,7 +21,7 @@ from ..helpers import config, random_inputs, random_states, run, tree_allclose
 MODEL = config().params().model
 HOVER_THRUST = float(MODEL.m * MODEL.g)
 H = np.eye(12)[list(OUTPUT_INDICES)]  # y = H X
-plant_jacobian = jax.jit(jax.jacfwd(plant_vector_field))  # dF/dX of one state, dense
+plant_jacobian = jax.jit(jax.jacfwd(plant_vector_field))  # df/dX at one state, dense
 
 
 def binomial(n, theta):

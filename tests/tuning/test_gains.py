@@ -88,4 +88,5 @@ def test_tunable_keys_are_the_positive_gains_and_the_poles():
         "controller.poles_xi", "controller.pole_psi",
         "observer.ekf_accel_noise", "observer.ekf_angular_accel_noise",
         "observer.ekf_measurement_noise", "observer.ekf_initial_std",
+        "controller.k2_xi", "controller.k2_psi",
     }  # fmt: skip
