@@ -103,6 +103,39 @@ def throughput(batches):
     return rows
 
 
+DESIGNS = {
+    # label: overrides of the paper's scenario (the rival designs of docs/designs.md)
+    "paper (riccati + smc)": (),
+    "super_twisting": ("controller.kind=super_twisting", "controller.switching=sign"),
+    "integral": ("controller.kind=integral",),
+    "high_gain": ("observer.kind=high_gain",),
+    "ekf": ("observer.kind=ekf",),
+    "limited rotors": ("plant.actuators=limited",),
+    "lagged motors": ("plant.actuators=lagged",),
+    "drag + Dryden gusts": (
+        "plant.aerodynamics=linear", "plant.drag=0.1", "disturbance.gust_intensity=2",
+    ),
+}  # fmt: skip
+
+
+def designs(batch=1024):
+    """Throughput of each design at one batch size, and its compile time (empty in-memory
+    cache, persistent cache off), on the same machine in one run."""
+    rows = []
+    for label, overrides in DESIGNS.items():
+        scenario, params, spec = paper(*overrides)
+        start = time.perf_counter()
+        run = device_runner(params, spec, batch)
+        compile_s = time.perf_counter() - start
+        keys = jax.random.split(jax.random.key(0), batch)
+        seconds = timed(run, keys, repeats=2)
+        rows.append({"design": label, "overrides": list(overrides), "batch": batch,
+                     "compile_s": compile_s, "trajectories_per_s": batch / seconds})  # fmt: skip
+        print(f"  {label:>22}: {batch / seconds:8.1f} trajectories/s, compile {compile_s:.1f} s",
+              flush=True)  # fmt: skip
+    return rows
+
+
 START_SCRIPT = """
 import time
 start = time.perf_counter()
@@ -465,6 +498,15 @@ def markdown(report) -> str:
         lines += ["Throughput of the solve (one metric kept, as the baselines keep only the final "
                   "state):", "", "| batch | trajectories/s |", "|---|---|"]  # fmt: skip
         lines += [f"| {r['batch']} | {r['trajectories_per_s']:.1f} |" for r in report["throughput"]]
+    if report.get("designs"):
+        base = report["designs"][0]["trajectories_per_s"]
+        lines += ["", f"Each design (docs/designs.md) at batch {report['designs'][0]['batch']}, "
+                  "against the paper's in the same run; compilation with the persistent cache off:",
+                  "", "| design | trajectories/s | relative to the paper's | compilation |",
+                  "|---|---|---|---|"]  # fmt: skip
+        lines += [f"| {r['design']} | {r['trajectories_per_s']:.1f} | "
+                  f"{r['trajectories_per_s'] / base:.2f} | {r['compile_s']:.1f} s |"
+                  for r in report["designs"]]  # fmt: skip
     if report.get("compile"):
         c = report["compile"]
         lines += ["", f"A sweep of 64 trajectories in a fresh process, from process start to the first "
@@ -548,6 +590,7 @@ def main(argv=None):
     }
     sections = {
         "throughput": lambda: throughput(batches),
+        "designs": lambda: designs(64 if args.quick else 1024),
         "compile": compile_times,
         "memory": lambda: (
             [sweep_memory(1000, 10.0)]

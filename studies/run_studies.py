@@ -32,7 +32,8 @@ STUDIES = {
         False,
     ),
     # variants: one heatmap per design (a figure never pools designs)
-    "compare_controllers": ({"x": "plant.m", "y": "disturbance.force_x"}, False),
+    "compare_controllers": ({"x": "plant.m", "y": "disturbance.gust_intensity"}, False),
+    "compare_observers": ({"x": "observer.theta", "y": "sensor.noise_std"}, False),
     "actuators": ({"x": "plant.motor_tau", "y": "plant.omega_max"}, False),
 }
 

@@ -3,8 +3,10 @@
 A trajectory dataset holds, over ``time`` (one row per sensor sample) and any leading batch
 dimensions (a sweep's grid and ``seed``):
 
-- ``X``, ``X_hat`` (state), ``u`` (input), ``sigma`` (surface), ``y_meas`` and ``reference``
-  (output), ``rotor_speed`` (rotor, from the inverse rotor model);
+- ``X``, ``X_hat`` (state), ``u`` and ``u_delivered`` (input: commanded, and what the vehicle
+  receives of it), ``sigma`` (surface), ``y_meas`` and ``reference`` (output), ``rotor_speed``
+  (rotor, of the delivered inputs by the inverse rotor model), and ``gust`` (axis) where the
+  vehicle flies in Dryden gusts;
 - every metric, the survival metrics, the divergence flags and ``noise_std``, over the batch
   dimensions only.
 
@@ -31,17 +33,20 @@ TRAJECTORY_VARIABLES = {
     "X": ("state", "true state"),
     "X_hat": ("state", "estimated state"),
     "u": ("input", "control inputs (N, N m)"),
+    "u_delivered": ("input", "inputs the vehicle receives of u, through its actuators (N, N m)"),
     "sigma": ("surface", "sliding surfaces"),
     "y_meas": ("output", "noisy measurements"),
     "reference": ("output", "reference"),
-    "rotor_speed": ("rotor", "rotor speeds from the inverse rotor model (rad/s)"),
+    "rotor_speed": ("rotor", "rotor speeds of the delivered inputs (rad/s)"),
 }
+OPTIONAL_VARIABLES = {"gust": ("axis", "Dryden gust velocity (m/s)")}  # when recorded
 TRAJECTORY_COORDS = {
     "state": list(STATE_NAMES),
     "input": list(INPUT_NAMES),
     "surface": list(SURFACE_NAMES),
     "output": list(OUTPUT_NAMES),
     "rotor": [1, 2, 3, 4],
+    "axis": ["x", "y", "z"],
 }
 
 
@@ -114,15 +119,19 @@ def trajectory_dataset(
 
     **Returns:** the labelled ``xarray.Dataset``.
     """
-    records = {k: np.asarray(records[k]) for k in TRAJECTORY_VARIABLES if k != "rotor_speed"}
+    names = {
+        **TRAJECTORY_VARIABLES,
+        **{k: v for k, v in OPTIONAL_VARIABLES.items() if k in records},
+    }
+    records = {k: np.asarray(records[k]) for k in names if k != "rotor_speed"}
     n, n_samples = records["u"].shape[:2]
-    records["rotor_speed"] = rotor_speeds(records["u"], plant)
+    records["rotor_speed"] = rotor_speeds(records["u_delivered"], plant)
     batch_dims = dict(batch_dims or {})
     shape = tuple(batch_dims.values())
     if int(np.prod(shape)) != n:
         raise ValueError(f"{n} trajectories do not fill the batch dimensions {batch_dims}")
     variables = {}
-    for name, (dim, long_name) in TRAJECTORY_VARIABLES.items():
+    for name, (dim, long_name) in names.items():
         values = records[name].reshape(*shape, n_samples, -1)
         variables[name] = ((*batch_dims, "time", dim), values, {"long_name": long_name})
     for name, values in outcomes.items():
@@ -131,7 +140,7 @@ def trajectory_dataset(
         )
     coords = {
         "time": ("time", np.arange(n_samples) / rate_hz, {"units": "s"}),
-        **TRAJECTORY_COORDS,
+        **{dim: TRAJECTORY_COORDS[dim] for dim, _ in names.values()},
         **(batch_coords or {}),
     }
     return xr.Dataset(variables, coords=coords, attrs=dict(attrs or {}))

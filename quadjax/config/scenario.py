@@ -31,7 +31,7 @@ from pydantic import (
 from ..analysis.success import SuccessCriterion
 from ..model.controller import ControllerGains, is_hurwitz_cubic, lambdas_from_poles
 from ..model.observer import ObserverGains
-from ..model.plant import Disturbance, QuadrotorParams
+from ..model.plant import AERODYNAMICS, Disturbance, QuadrotorParams
 from ..model.reference import ReferenceParams
 from ..settings import Setting, declared_settings
 from ..simulation.closed_loop import ClosedLoopParams, SimSpec
@@ -229,6 +229,19 @@ class _ScenarioBase(_Section):
                 f"t_final = {self.sim.t_final} must be a whole number of sensor periods "
                 f"({period:g} s)",
             )
+        if self.plant.actuators == "lagged" and self.plant.motor_tau < self.sim.dt:
+            raise InvalidKey(
+                "plant.motor_tau",
+                f"motor_tau = {self.plant.motor_tau} must be at least sim.dt = {self.sim.dt} "
+                "(fixed steps are unstable on a faster motor)",
+            )
+        if self.disturbance.gust_intensity > 0 and not (
+            AERODYNAMICS[self.plant.aerodynamics].feels_wind and self.plant.drag > 0
+        ):
+            raise InvalidKey(
+                "disturbance.gust_intensity",
+                "gusts act through the drag: set plant.aerodynamics: linear and plant.drag > 0",
+            )
         if self.metrics.transient >= self.sim.t_final:
             raise InvalidKey(
                 "metrics.transient",
@@ -349,6 +362,8 @@ class Scenario(_ScenarioFields):
     def _group(self, group, section_values: Mapping, array, **derived):
         values = dict(derived)
         for name, declared in declared_settings(group).items():
+            if name in values:  # a declared key whose value is derived (a null default)
+                continue
             section = _section_of(group, name, declared)
             source = section_values if section == GROUP_SECTION[group] else self._section(section)
             values[name] = array(source[declared.key or name])
@@ -364,10 +379,14 @@ class Scenario(_ScenarioFields):
             return array(value, dtype=float)
 
         lambda_xi, lambda_psi = self.controller.surface_coefficients()
+        attitude_noise_std = self.sensor.attitude_noise_std
         return self._group(
             ClosedLoopParams,
             {},
             arr,
+            attitude_noise_std=arr(
+                self.sensor.noise_std if attitude_noise_std is None else attitude_noise_std
+            ),
             plant=self._group(QuadrotorParams, self._section("plant"), arr),
             model=self._group(QuadrotorParams, self.model_values(), arr),
             disturbance=self._group(Disturbance, self._section("disturbance"), arr),

@@ -151,7 +151,7 @@ def kept_trajectories(study: Study) -> xr.Dataset:
     The same variables as a run's dataset (:func:`quadjax.run`), over the grid dimensions and
     ``seed``; the same draws as in ``results.zarr``.
     """
-    from ..analysis.datasets import TRAJECTORY_VARIABLES, trajectory_dataset
+    from ..analysis.datasets import OPTIONAL_VARIABLES, TRAJECTORY_VARIABLES, trajectory_dataset
 
     keep = min(study.config.keep_trajectories, study.config.n_seeds)
     setup = trajectory_setup(study)
@@ -161,7 +161,8 @@ def kept_trajectories(study: Study) -> xr.Dataset:
     def run(p, bounds, seed_index, spec):
         result = simulate_batch(*jax.vmap(setup)(p, bounds, seed_index), spec)
         # only what the dataset stores: not the observer's own state (an EKF's P is 144 numbers)
-        records = {k: v for k, v in result.trajectory.items() if k in TRAJECTORY_VARIABLES}
+        stored = {**TRAJECTORY_VARIABLES, **OPTIONAL_VARIABLES}
+        records = {k: v for k, v in result.trajectory.items() if k in stored}
         return records, {name: result.metrics[name] for name in names}
 
     per_variant = study.n_points // study.n_variants
@@ -173,6 +174,9 @@ def kept_trajectories(study: Study) -> xr.Dataset:
         p = jax.tree.map(lambda leaf, point=point: leaf[point], params)
         run_variant = jax.jit(run, static_argnames="spec")
         pieces.append(jax.device_get(run_variant(p, study.error_bounds[point], seed, spec=spec)))
+    # a variable some variants do not record (the gust of a vehicle without drag) is left out
+    common = set.intersection(*(set(records) for records, _ in pieces))
+    pieces = [({k: v for k, v in records.items() if k in common}, out) for records, out in pieces]
     records, outcomes = jax.tree.map(lambda *parts: np.concatenate(parts), *pieces)
     point = np.repeat(np.arange(study.n_points), keep)
     point_params = jax.tree.map(lambda leaf: leaf[point], params)

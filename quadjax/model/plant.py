@@ -101,6 +101,15 @@ class Disturbance(eqx.Module):
     torque_phi: Float[Array, ""] = setting(0.0, "torque on phi (N m)")
     torque_theta: Float[Array, ""] = setting(0.0, "torque on theta (N m)")
     torque_psi: Float[Array, ""] = setting(0.0, "torque on psi (N m)")
+    # Dryden gusts (quadjax.model.wind), felt through the drag of plant.aerodynamics: linear.
+    gust_intensity: Float[Array, ""] = setting(
+        0.0, "Dryden gust intensity sigma, each component's std (m/s); needs aerodynamics linear",
+        ge=0,
+    )  # fmt: skip
+    gust_length_scale: Float[Array, ""] = setting(20.0, "Dryden gust length scale L (m)", gt=0)
+    gust_airspeed: Float[Array, ""] = setting(
+        5.0, "airspeed V that turns the gust field into time, time scale L/V (m/s)", gt=0
+    )
 
     @property
     def force(self) -> Float[Array, "3"]:
@@ -156,9 +165,11 @@ def rotation_matrix(eta: Float[Array, "3"]) -> Float[Array, "3 3"]:
     )
 
 
-def aerodynamic_drag(velocity: Float[Array, "3"], drag) -> Float[Array, "3"]:
-    r"""Linear aerodynamic drag on the airframe, $F_D = -D\,\dot\xi$ ($D$: ``plant.drag``)."""
-    return -drag * velocity
+def aerodynamic_drag(velocity: Float[Array, "3"], drag, wind=None) -> Float[Array, "3"]:
+    r"""Linear aerodynamic drag on the airframe, $F_D = -D\,(\dot\xi - w)$ ($D$: ``plant.drag``;
+    $w$: the wind's velocity, zero if None)."""
+    airspeed = velocity if wind is None else velocity - wind
+    return -drag * airspeed
 
 
 def plant_vector_field(
@@ -167,6 +178,7 @@ def plant_vector_field(
     params: QuadrotorParams,
     disturbance: Disturbance | None = None,
     drag=None,
+    wind=None,
 ) -> Float[Array, "12"]:
     r"""Quadrotor dynamics, eqs. (1)-(2).
 
@@ -177,7 +189,7 @@ def plant_vector_field(
 
     An optional :class:`Disturbance` adds $F/m$ to $\ddot\xi$ and $b_i\tau_{d,i}$ to $\ddot\eta$;
     an optional ``drag`` coefficient $D$ adds :func:`aerodynamic_drag` $/m$ to $\ddot\xi$ (not in
-    the paper).
+    the paper), in a ``wind`` of the given velocity (inertial frame, m/s).
     """
     X, u = rows(X), rows(u)
     phi_dot, theta_dot, psi_dot = X[9:12]
@@ -195,7 +207,7 @@ def plant_vector_field(
         accel = accel + disturbance.force / params.m
         angular_accel = angular_accel + jnp.stack(params.b_coeffs) * disturbance.torque
     if drag is not None:
-        accel = accel + aerodynamic_drag(jnp.stack(X[3:6]), drag) / params.m
+        accel = accel + aerodynamic_drag(jnp.stack(X[3:6]), drag, wind) / params.m
     return jnp.concatenate([jnp.stack(X[3:6]), accel, jnp.stack(X[9:12]), angular_accel])
 
 
@@ -382,6 +394,8 @@ class AbstractAerodynamics(Choice, eqx.Module):
 
     registry = AERODYNAMICS
 
+    feels_wind: ClassVar[bool] = False  # the Dryden gusts act through this force
+
     @abc.abstractmethod
     def drag_coefficient(self, plant: QuadrotorParams):
         """The ``drag`` argument of :func:`plant_vector_field` (None: no aerodynamic force)."""
@@ -397,9 +411,10 @@ class NoAerodynamics(AbstractAerodynamics):
 
 
 class LinearDrag(AbstractAerodynamics):
-    """:func:`aerodynamic_drag` with the coefficient ``plant.drag``."""
+    """:func:`aerodynamic_drag` with the coefficient ``plant.drag``, in the Dryden gusts."""
 
     name = "linear"
+    feels_wind = True
 
     def drag_coefficient(self, plant):
         return plant.drag

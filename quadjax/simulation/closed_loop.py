@@ -23,7 +23,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
+from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray, PyTree
 
 from ..model.controller import (
     CONTROLLERS,
@@ -34,7 +34,7 @@ from ..model.controller import (
     tracking_errors,
 )
 from ..model.linalg import rows
-from ..model.observer import OBSERVERS, AbstractObserver, ObserverGains, ObserverState
+from ..model.observer import OBSERVERS, AbstractObserver, ObserverGains
 from ..model.plant import (
     ACTUATORS,
     AERODYNAMICS,
@@ -47,6 +47,7 @@ from ..model.plant import (
     plant_vector_field,
 )
 from ..model.reference import REFERENCES, ReferenceParams, reference_derivatives
+from ..model.wind import gust_sequence
 from ..settings import Choice, setting
 from . import metrics as metrics_lib
 from .divergence import divergence_reason, thrust_floor
@@ -210,6 +211,10 @@ class ClosedLoopParams(eqx.Module):
         0.2, "std of the Gaussian noise on x, y, z (m) and psi (rad), held between samples",
         section="sensor", ge=0,
     )  # fmt: skip
+    attitude_noise_std: Float[Array, ""] = setting(
+        None, "std of the noise on the measured attitude psi (rad); null: noise_std",
+        section="sensor", yaml_type=float | None, ge=0,
+    )  # fmt: skip
     X0: Float[Array, "12"] = setting(
         [0.0] * 12, "true initial state, order x y z vx vy vz phi theta psi phi_dot theta_dot psi_dot",
         section="initial", yaml_type=list[float], min_length=12, max_length=12,
@@ -220,10 +225,15 @@ class ClosedLoopParams(eqx.Module):
     )  # fmt: skip
     metrics: metrics_lib.MetricSettings
 
+    @property
+    def output_noise_std(self) -> Float[Array, "4"]:
+        """The noise std of each measured output (x, y, z, psi)."""
+        return jnp.stack([self.noise_std] * 3 + [self.attitude_noise_std], axis=-1)
+
 
 class ClosedLoopState(eqx.Module):
     X: Float[Array, "12"]  # true plant state
-    observer: ObserverState  # the observer's state (a PyTree of its own kind)
+    observer: PyTree  # the observer's own state: an ObserverState for riccati and high_gain
     thrust: Float[Array, "2"]  # dynamic extension (u1, u1_dot), eq. (9)
     controller: Float[Array, "4"] | None = None  # the sliding law's own states, if it has any
     rotors: Float[Array, "4"] | None = None  # rotor speeds (rad/s), with lagged actuators
@@ -295,12 +305,14 @@ def measured_output(X) -> Float[Array, "4"]:
 def closed_loop_vector_field(t, state: ClosedLoopState, args) -> ClosedLoopState:
     r"""The augmented system of eq. (25) plus the dynamic extension (9), with a held measurement.
 
-    ``args = (params, held_output, noise, spec)``; the observer sees
+    ``args = (params, held_output, noise, spec)``, or with a fifth element, the gust velocity
+    held over the period (:mod:`quadjax.model.wind`); the observer sees
     $Y(t) + n_k$ (or the held $Y(t_k) + n_k$ with ``sample_and_hold``). The observer and the
     controller use the commanded $u$; the vehicle receives what ``spec.actuators`` delivers of
-    it, and the aerodynamic force of ``spec.aerodynamics``.
+    it, and the aerodynamic force of ``spec.aerodynamics`` (in the gust).
     """
-    params, held_output, noise, spec = args
+    params, held_output, noise, spec = args[:4]
+    gust = args[4] if len(args) > 4 else None
     X = rows(state.X)
     y = held_output if spec.sample_and_hold else measured_output(X) + noise
     out, _, _ = control(t, state, params, spec, y)
@@ -308,7 +320,7 @@ def closed_loop_vector_field(t, state: ClosedLoopState, args) -> ClosedLoopState
     delivered = actuators.delivered_inputs(out.u, state.rotors, plant, params.model)
     drag = spec.aerodynamic_model.drag_coefficient(plant)
     return ClosedLoopState(
-        X=plant_vector_field(X, delivered, plant, params.disturbance, drag),
+        X=plant_vector_field(X, delivered, plant, params.disturbance, drag, gust),
         observer=spec.observer_kind.vector_field(
             state.observer, out.u, y, params.observer, params.model
         ),
@@ -330,7 +342,7 @@ def lanes(fn):
     return jax.vmap(fn, in_axes=-1, out_axes=-1)
 
 
-def _integrate_period(state, t0, params, held_output, noise, spec: SimSpec):
+def _integrate_period(state, t0, params, held_output, noise, gust, spec: SimSpec):
     """Integrate a batch (in the last axis) over one sample period; returns (state, solver_ok).
 
     The period is integrated in its own time tau = t - t0 in [0, period], so that the step grid
@@ -339,9 +351,10 @@ def _integrate_period(state, t0, params, held_output, noise, spec: SimSpec):
     choice = SOLVERS[spec.solver]
 
     def field(tau, y, args):
-        return closed_loop_vector_field(t0 + tau, y, (*args, spec))
+        params, held_output, noise, gust = args
+        return closed_loop_vector_field(t0 + tau, y, (params, held_output, noise, spec, gust))
 
-    args = (params, held_output, noise)
+    args = (params, held_output, noise, gust)
     if spec.rtol is None:
         # Fixed steps: one solve of the whole batch, the model's functions taking the batch as
         # their trailing axis (see the package docstring); that convention broadcasts a batch
@@ -441,12 +454,30 @@ def _sample_step(carry: LoopCarry, t, noise_k, params: ClosedLoopParams, state0,
 
 
 def sensor_noise(key: PRNGKeyArray, std, n_samples: int, dtype) -> Float[Array, "n 4"]:
-    """Measurement noise $n_k$ on (x, y, z, psi) at every sample: ``std`` times standard normals.
+    """Measurement noise $n_k$ on (x, y, z, psi) at every sample: ``std`` times standard normals
+    (``std`` a scalar, or one per output).
 
     The normals are drawn in 32 bits and then converted, so that 32- and 64-bit runs see the
     same noise samples.
     """
-    return std * jax.random.normal(key, (n_samples, 4), jnp.float32).astype(dtype)
+    normals = jax.random.normal(key, (n_samples, 4), jnp.float32).astype(dtype)
+    return jnp.asarray(std)[..., None, :] * normals if jnp.ndim(std) else std * normals
+
+
+GUST_STREAM = 1  # the gusts' key: fold_in(noise key, GUST_STREAM), apart from the sensor noise
+
+
+def trajectory_gust(key: PRNGKeyArray, disturbance: Disturbance, spec: SimSpec, dtype):
+    """The Dryden gust velocity at every sensor sample of the trajectory with noise ``key``."""
+    return gust_sequence(
+        jax.random.fold_in(key, GUST_STREAM),
+        disturbance.gust_intensity,
+        disturbance.gust_length_scale,
+        disturbance.gust_airspeed,
+        spec.period,
+        spec.n_samples,
+        dtype,
+    )
 
 
 def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) -> SimulationResult:
@@ -473,8 +504,14 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
     dtype = params.X0.dtype
     period = spec.period
     noise = jax.vmap(lambda key, std: sensor_noise(key, std, spec.n_samples, dtype))(
-        keys, params.noise_std
+        keys, params.output_noise_std
     )
+    gust = None
+    if spec.aerodynamic_model.feels_wind:
+        gust = jax.vmap(lambda key, d: trajectory_gust(key, d, spec, dtype))(
+            keys, params.disturbance
+        )
+        gust = jnp.moveaxis(gust, 0, -1)  # (sample, component, batch)
     params = jax.tree.map(lambda leaf: jnp.moveaxis(leaf, 0, -1), params)
     noise = jnp.moveaxis(noise, 0, -1)  # (sample, output, batch)
 
@@ -499,10 +536,12 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
         )
 
     def interval(carry, inputs):
-        k, noise_k = inputs
+        k, noise_k, gust_k = inputs
         carry, safe_state, held_output, record = at_sample(carry, k * period, noise_k)
+        if spec.save_trajectory and gust_k is not None:
+            record["gust"] = gust_k
         next_state, ok = _integrate_period(
-            safe_state, k * period, params, held_output, noise_k, spec
+            safe_state, k * period, params, held_output, noise_k, gust_k, spec
         )
         state = jax.tree.map(lambda a, b: jnp.where(carry.alive, a, b), next_state, carry.state)
         return eqx.tree_at(lambda c: (c.state, c.solver_ok), carry, (state, ok)), record
@@ -512,8 +551,12 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
     # Reverse mode keeps one carry per sample period and recomputes the period's steps, so
     # gradients through a long horizon need little memory (CSE is harmless inside a scan).
     interval = jax.checkpoint(interval, prevent_cse=False)
-    carry, records = jax.lax.scan(interval, carry, (jnp.arange(last, dtype=dtype), noise[:last]))
+    steps = jnp.arange(last, dtype=dtype)
+    gust_steps = None if gust is None else gust[:last]
+    carry, records = jax.lax.scan(interval, carry, (steps, noise[:last], gust_steps))
     carry, _, _, last_record = at_sample(carry, jnp.asarray(last, dtype) * period, noise[last])
+    if spec.save_trajectory and gust is not None:
+        last_record["gust"] = gust[last]
     if spec.save_trajectory:
         records = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last_record)
         records = batch_first(records)

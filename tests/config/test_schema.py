@@ -75,13 +75,13 @@ def test_static_keys_are_the_fields_of_simspec():
 
 def test_params_take_every_declared_value():
     """A value set in YAML reaches its leaf of the PyTree, for every declared numeric key."""
-    base = quadjax.Scenario()
+    base = quadjax.Scenario(plant={"aerodynamics": "linear", "drag": 0.1})  # gusts need drag
     for group, section in schema.GROUP_SECTION.items():
         if group in (SimSpec, quadjax.SuccessCriterion):
             continue
         for name, declared in declared_settings(group).items():
             key = f"{declared.section or section}.{declared.key or name}"
-            default = declared.default
+            default = 0.05 if declared.default is None else declared.default  # null: derived
             changed = (
                 [v * 1.1 + 0.01 for v in default]
                 if isinstance(default, list)

@@ -96,3 +96,17 @@ def test_two_variants_equal_two_single_studies_and_resume(tmp_path):
     paper_only, _ = select(together, {"variant": "paper"})
     cells = cell_table(paper_only, ["sensor.noise_std"]).cells
     assert int(cells["n"].sum()) == 2 * BASE["n_seeds"]
+
+
+def test_refinement_across_variants_equals_each_variant_refined_alone(tmp_path):
+    """Undecided cells of every variant get their extra seeds, the same draws as each design's
+    study refined alone (three seeds decide no cell at the level 0.5: all get three more)."""
+    refine = {"levels": [0.5], "round_seeds": 3, "max_seeds": 6}
+    out = tmp_path / "refined"
+    run_sweep(study(variants=VARIANTS, refine=refine), out, chunk_size=5, progress=False)
+    together = quadjax.open_results(out)
+    assert (together["n"].values == 6).all()
+    for i, overrides in enumerate(VARIANTS):
+        inline = {**BASE["scenario"], **{k: v for k, v in overrides.items() if k != "name"}}
+        alone = quadjax.sweep({**BASE, "scenario": inline, "refine": refine}, chunk_size=5)
+        assert_equal_to_rounding(together.isel(variant=i).drop_vars("variant"), alone)

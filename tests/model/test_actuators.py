@@ -280,3 +280,9 @@ def test_actuator_keys_are_validated():
     with pytest.raises(quadjax.ConfigError, match="plant.actuators"):
         config("plant.actuators=perfect")
     assert config("plant.actuators=lagged").spec().actuator_model.has_rotor_states
+
+
+def test_inconsistent_actuator_settings_get_one_line():
+    with pytest.raises(quadjax.ConfigError, match=r"plant.motor_tau: motor_tau = 0.001 must be"):
+        config("plant.actuators=lagged", "plant.motor_tau=0.001")
+    config("plant.motor_tau=0.001")  # not used by ideal actuators

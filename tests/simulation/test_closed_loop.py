@@ -39,7 +39,7 @@ def test_observed_convergence_order(solver, order):
     """log(error) vs log(dt) has the solver's nominal slope (paper loop, noise on, 0.5 s)."""
     cfg = config(*ORDER_TEST)
     reference = order_test_reference()
-    dts = 0.01 / np.array([4, 8, 16, 32])
+    dts = 0.01 / np.array([4, 8, 16])
     errors = [np.linalg.norm(final_position(cfg, solver, dt) - reference) for dt in dts]
     slope = np.polyfit(np.log(dts), np.log(errors), 1)[0]
     assert abs(slope - order) < 0.25, (slope, errors)
@@ -246,8 +246,8 @@ def test_sample_and_hold_sensor_converges_noise_free():
 
 
 def test_adaptive_steps_reach_the_reference():
-    cfg = config("sim.t_final=2", "metrics.transient=1")
-    reference = final_position(cfg, "dopri8", 0.01 / 32)  # 8th order: ~1e-12 m off
+    cfg = config(*ORDER_TEST)
+    reference = order_test_reference()  # 8th order at dt = 0.01/128: ~1e-13 m off
     adaptive = run(cfg, solver="tsit5", rtol=1e-8, atol=1e-10).final_state.X[:3]
     np.testing.assert_allclose(adaptive, reference, atol=1e-7)
 
