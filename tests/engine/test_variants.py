@@ -110,3 +110,22 @@ def test_refinement_across_variants_equals_each_variant_refined_alone(tmp_path):
         inline = {**BASE["scenario"], **{k: v for k, v in overrides.items() if k != "name"}}
         alone = quadjax.sweep({**BASE, "scenario": inline, "refine": refine}, chunk_size=5)
         assert_equal_to_rounding(together.isel(variant=i).drop_vars("variant"), alone)
+
+
+def test_variants_see_the_same_gusts_and_a_calm_variant_drops_the_gust_record(tmp_path):
+    """Common random numbers extend to the gusts: two designs in the same gusts keep the same
+    gust record; with a variant that draws none, the kept trajectories leave the record out."""
+    gusty = {**BASE["scenario"], "sim.solver": "euler", "plant.aerodynamics": "linear",
+             "plant.drag": 0.1, "disturbance.gust_intensity": 1.0}  # fmt: skip
+    two = [{"name": "paper"}, {"name": "k20", "controller.k_xi": 20.0}]
+    calm = {"name": "calm", "plant.aerodynamics": "none", "disturbance.gust_intensity": 0.0}
+    kept = {}
+    for label, variants in (("same", two), ("mixed", [two[0], calm])):
+        out = tmp_path / label
+        run_sweep(study(scenario=gusty, variants=variants, keep_trajectories=1), out,
+                  chunk_size=5, progress=False)  # fmt: skip
+        kept[label] = quadjax.open_results(out, trajectories=True)
+    gust = kept["same"]["gust"]
+    np.testing.assert_array_equal(gust.isel(variant=0).values, gust.isel(variant=1).values)
+    assert float(np.abs(gust).max()) > 0.1
+    assert "gust" not in kept["mixed"] and "u_delivered" in kept["mixed"]
