@@ -2,8 +2,8 @@
 # paper's "short period of fine tuning by trial and error": the observer's Theta, the switching
 # gains and the poles of the sliding dynamics, against the mean integral of the squared
 # position and yaw errors over noise seeds and random initial estimate errors. Adam with
-# forward-mode gradients through the solve, raced against CMA-ES on the same budget of
-# simulated trajectories, both judged on held-out seeds.
+# reverse-mode gradients through the solve (the default), raced against CMA-ES on the same
+# budget of simulated trajectories, both judged on held-out seeds.
 name: tune_paper
 base: paper.yaml
 scenario:
@@ -25,5 +25,4 @@ test: {n_seeds: 1024, seed: 200000}
 method: adam
 baseline: cmaes
 optimizer: {name: adam, learning_rate: 0.1, clip: 1.0}
-gradient: forward
 steps: 150

@@ -51,7 +51,7 @@ from ..model.wind import gust_sequence
 from ..settings import Choice, setting
 from . import metrics as metrics_lib
 from .divergence import divergence_reason, thrust_floor
-from .solvers import SOLVERS, fixed_step_solve
+from .solvers import SOLVERS, fixed_step_solve, stage_loop_solve
 
 FEEDBACKS: dict[str, type] = {}  # name -> class, filled by subclassing
 
@@ -161,6 +161,9 @@ class SimSpec:
         section="sensor", yaml_type=bool,
     )  # fmt: skip
     save_trajectory: bool = False  # keep one record per sensor sample (not a scenario key)
+    # fixed steps of a chain tableau (rk4) with the stages in a loop: the tuning's reverse-mode
+    # gradient (quadjax.simulation.solvers.stage_loop_solve; not a scenario key)
+    stage_loop: bool = False
 
     @property
     def period(self) -> float:
@@ -360,9 +363,14 @@ def _integrate_period(state, t0, params, held_output, noise, gust, spec: SimSpec
         # their trailing axis (see the package docstring); that convention broadcasts a batch
         # of scalars against a batch of vectors, whatever the caller's rank-promotion setting.
         with jax.numpy_rank_promotion("allow"):
-            final = fixed_step_solve(
-                choice.fixed_step_solver(), field, state, args, spec.period, spec.substeps
-            )
+            if spec.stage_loop and choice.tableau.chain:
+                final = stage_loop_solve(
+                    choice.tableau, field, state, args, spec.period, spec.substeps
+                )
+            else:
+                final = fixed_step_solve(
+                    choice.fixed_step_solver(), field, state, args, spec.period, spec.substeps
+                )
         return final, jnp.ones(held_output.shape[-1:], bool)
     if choice.adaptive is None:
         raise ValueError(f"solver {spec.solver!r} has no error estimate for adaptive steps")

@@ -7,6 +7,10 @@ products, which is the right choice for compile time in large models; for the cl
 vector field that machinery, with ``diffeqsolve``'s per-step bookkeeping, took a quarter of the
 run time. :func:`fixed_step_solve` calls the solver's ``step`` in a loop. Adaptive steps use diffrax's
 solvers and ``diffeqsolve`` unchanged.
+
+The tuning's reverse-mode gradient runs the stages in a loop instead (:func:`stage_loop_solve`):
+one copy of the vector field rather than one per stage, which the reverse pass would multiply
+again, so that it compiles in half the time at the same speed (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import ClassVar
 import diffrax
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 
 
 @dataclass(frozen=True)
@@ -37,6 +42,12 @@ class Tableau:
             tuple(tuple(map(float, row)) for row in tableau.a_lower),
             tuple(map(float, tableau.b_sol)),
         )
+
+    @property
+    def chain(self) -> bool:
+        r"""Each stage after the first is evaluated at $y_0 + h\,a_{i,i-1} k_{i-1}$ (Euler, Heun,
+        the classical RK4): the stages can run in a loop carrying one stage."""
+        return all(not any(row[:-1]) for row in self.a_lower)
 
     @property
     def fsal(self) -> bool:
@@ -126,6 +137,47 @@ def fixed_step_solve(solver: UnrolledERK, field, y0, args, t1, n_steps: int):
         return jax.lax.fori_loop(0, n_steps, step, (y0, solver.init(term, 0.0, h, y0, args)))[0]
 
     return solve(y0, args)
+
+
+def stage_loop_solve(tableau: Tableau, field, y0, args, t1, n_steps: int):
+    """What :func:`fixed_step_solve` computes with :class:`UnrolledERK` of a chain ``tableau``
+    (:attr:`Tableau.chain`), the ``n_steps`` x stages evaluations of ``field`` run as one
+    ``lax.scan``: the same arithmetic in the same order, to rounding (the time of a stage is
+    $t_0 + c_i h$ with $h$ = ``t1 / n_steps``).
+
+    Each stage is checkpointed, so that reverse mode recomputes one stage's intermediates just
+    before it transposes them and keeps only the carries (y at the step's start, the last
+    stage, the weighted sum of the stages).
+    """
+    if not tableau.chain:
+        raise ValueError("a stage loop needs a tableau whose stages form a chain")
+    h = t1 / n_steps
+    c = (0.0, *tableau.c)
+    a = (0.0, *(row[-1] for row in tableau.a_lower))
+    per_stage = [(c[i], a[i], tableau.b[i]) for i in range(len(tableau.b))]
+    coefficients = jnp.asarray(per_stage * n_steps, jnp.result_type(float)).T
+    first = jnp.asarray([i == 0 for i in range(len(per_stage))] * n_steps)
+    last = jnp.asarray([i == len(per_stage) - 1 for i in range(len(per_stage))] * n_steps)
+    step_start = jnp.repeat(jnp.arange(n_steps) * h, len(per_stage))
+
+    def stage(carry, inputs):
+        y_step, k_previous, weighted = carry
+        (c_i, a_i, b_i), is_first, is_last, t_step = inputs
+        y_in = jax.tree.map(lambda y, k: y + h * (a_i * k), y_step, k_previous)
+        k = field(t_step + c_i * h, y_in, args)
+        weighted = jax.tree.map(
+            lambda total, k_: jnp.where(is_first, b_i * k_, total + b_i * k_), weighted, k
+        )
+        y_next = jax.tree.map(
+            lambda y, total: jnp.where(is_last, y + h * total, y), y_step, weighted
+        )
+        return (y_next, k, weighted), None
+
+    stage = jax.checkpoint(stage, prevent_cse=False)
+    zeros = jax.tree.map(jnp.zeros_like, y0)
+    inputs = (tuple(coefficients), first, last, step_start)
+    (y, _, _), _ = jax.lax.scan(stage, (y0, zeros, zeros), inputs)
+    return y
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,12 @@ plant:
   Iz: 0.0284
   b: 2.98e-06
   kappa: 1.14e-07
+  omega_min: 0.0
+  omega_max: 1200.0
+  motor_tau: 0.02
+  drag: 0.0
+  actuators: ideal
+  aerodynamics: none
 model:
   g: null
   m: null
@@ -26,22 +32,34 @@ disturbance:
   torque_phi: 0.0
   torque_theta: 0.0
   torque_psi: 0.0
+  gust_intensity: 0.0
+  gust_length_scale: 20.0
+  gust_airspeed: 5.0
 observer:
-  theta: 2.3983136448002202
+  theta: 2.398313644800308
   S0: 1.0
+  ekf_accel_noise: 0.3
+  ekf_angular_accel_noise: 0.03
+  ekf_measurement_noise: 0.02
+  ekf_initial_std: 0.3
   kind: riccati
 controller:
   poles_xi:
-  - -2.7833672788134303
-  - -3.690915339543659
-  - -2.299316235262687
-  pole_psi: -1.6794316907867277
+  - -2.7833672788134587
+  - -3.690915339543494
+  - -2.2993162352626513
+  pole_psi: -1.6794316907867266
   lambda_xi: null
   lambda_psi: null
   k_xi: 97.41754583407446
-  k_psi: 4.892189577159921
+  k_psi: 4.892189577159741
   k0: 10.0
+  k2_xi: 10.0
+  k2_psi: 10.0
+  pole_integral_xi: -1.0
+  pole_integral_psi: -1.0
   switching: tanh
+  kind: smc
   feedback: output
 reference:
   position:
@@ -56,6 +74,7 @@ reference:
   kind: setpoint
 sensor:
   noise_std: 0.2
+  attitude_noise_std: null
   rate_hz: 100.0
   sample_and_hold: false
 initial:

@@ -10,6 +10,12 @@ plant:
   Iz: 0.0284
   b: 2.98e-06
   kappa: 1.14e-07
+  omega_min: 0.0
+  omega_max: 1200.0
+  motor_tau: 0.02
+  drag: 0.0
+  actuators: ideal
+  aerodynamics: none
 model:
   g: null
   m: null
@@ -26,22 +32,34 @@ disturbance:
   torque_phi: 0.0
   torque_theta: 0.0
   torque_psi: 0.0
+  gust_intensity: 0.0
+  gust_length_scale: 20.0
+  gust_airspeed: 5.0
 observer:
-  theta: 2.1531828978177683
+  theta: 2.153182897817768
   S0: 1.0
+  ekf_accel_noise: 0.3
+  ekf_angular_accel_noise: 0.03
+  ekf_measurement_noise: 0.02
+  ekf_initial_std: 0.3
   kind: riccati
 controller:
   poles_xi:
-  - -2.8014600341203035
-  - -2.8014600341203035
-  - -2.801460034120304
-  pole_psi: -7.826901281086821
+  - -2.801460034120309
+  - -2.801460034120309
+  - -2.801460034120309
+  pole_psi: -7.826901281086817
   lambda_xi: null
   lambda_psi: null
   k_xi: 99.23161463584985
   k_psi: 98.02239454175681
   k0: 10.0
+  k2_xi: 10.0
+  k2_psi: 10.0
+  pole_integral_xi: -1.0
+  pole_integral_psi: -1.0
   switching: tanh
+  kind: smc
   feedback: output
 reference:
   position:
@@ -56,6 +74,7 @@ reference:
   kind: setpoint
 sensor:
   noise_std: 0.2
+  attitude_noise_std: null
   rate_hz: 100.0
   sample_and_hold: false
 initial:

@@ -66,7 +66,7 @@ def test_discrete_choices_are_their_registries():
 
 
 def test_static_keys_are_the_fields_of_simspec():
-    fields = {f.name for f in dataclasses.fields(SimSpec)} - {"save_trajectory"}
+    fields = {f.name for f in dataclasses.fields(SimSpec)} - set(schema.DERIVED_FIELDS[SimSpec])
     assert len(STATIC_KEYS - {"seed"}) == len(fields)
     for key in STATIC_KEYS - {"seed"}:
         section, name = key.split(".")

@@ -1,5 +1,6 @@
 """The compiled closed loop: convergence order, batching, recompilation, faults, gradients."""
 
+import dataclasses
 import functools
 import os
 import subprocess
@@ -229,6 +230,25 @@ def test_gradient_through_the_solve_matches_finite_differences():
     np.testing.assert_allclose(grad[0], fd_k, rtol=1e-4)
     np.testing.assert_allclose(grad[1], fd_theta, rtol=1e-4)
     assert abs(float(grad[0])) > 0
+
+
+def test_stage_loop_closed_loop_is_the_unrolled_one():
+    """The stages in a loop (the reverse-mode tuning gradient's program) run the paper's loop
+    to rounding, and differentiate it the same way."""
+    cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
+    scenario = cfg.params()
+    unrolled, looped = cfg.spec(), dataclasses.replace(cfg.spec(), stage_loop=True)
+    a = cl.simulate_jit(scenario, jax.random.key(3), unrolled)
+    b = cl.simulate_jit(scenario, jax.random.key(3), looped)
+    assert tree_allclose(a.metrics, b.metrics, rtol=1e-11, atol=1e-14)
+    assert tree_allclose(a.final_state, b.final_state, rtol=1e-11, atol=1e-13)
+
+    def cost(theta, spec):
+        s = eqx.tree_at(lambda t: t.observer.theta, scenario, theta)
+        return cl.simulate(s, jax.random.key(3), spec).metrics["ise_position"]
+
+    grads = [jax.jit(jax.grad(cost), static_argnums=1)(2.0, spec) for spec in (unrolled, looped)]
+    np.testing.assert_allclose(grads[1], grads[0], rtol=1e-10)
 
 
 def test_state_feedback_differs_from_output_feedback():

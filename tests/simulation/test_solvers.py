@@ -6,7 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from quadjax.simulation.solvers import RK4, SOLVERS, Tableau, UnrolledERK, fixed_step_solve
+from quadjax.simulation.solvers import (
+    RK4,
+    SOLVERS,
+    Tableau,
+    UnrolledERK,
+    fixed_step_solve,
+    stage_loop_solve,
+)
 
 # A damped oscillator with a time-dependent forcing: y' = A y + (0, sin 3t).
 A = jnp.array([[0.0, 1.0], [-4.0, -0.5]])
@@ -92,3 +99,44 @@ def test_tableau_of_diffrax_keeps_coefficients():
     assert bosh3.c == (0.5, 0.75, 1.0)
     assert bosh3.b == (2 / 9, 1 / 3, 4 / 9, 0.0)
     assert bosh3.fsal
+
+
+CHAINS = [name for name, choice in SOLVERS.items() if choice.tableau.chain]
+
+
+def test_the_chain_tableaus_are_the_one_stage_history_methods():
+    assert CHAINS == ["euler", "heun", "rk4"]
+
+
+@pytest.mark.parametrize("name", CHAINS)
+def test_stage_loop_is_the_unrolled_solve(name):
+    """Stages in a loop: the unrolled solver's result and gradient, to rounding."""
+    tableau = SOLVERS[name].tableau
+
+    def unrolled(scale):
+        return fixed_step_solve(
+            SOLVERS[name].fixed_step_solver(), lambda t, y, a: a * field(t, y, None), Y0, scale,
+            2.0, 40,
+        )  # fmt: skip
+
+    def looped(scale):
+        return stage_loop_solve(tableau, lambda t, y, a: a * field(t, y, None), Y0, scale, 2.0, 40)
+
+    np.testing.assert_allclose(looped(0.8), unrolled(0.8), rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(
+        jax.grad(lambda s: looped(s).sum())(0.8), jax.grad(lambda s: unrolled(s).sum())(0.8),
+        rtol=1e-13,
+    )  # fmt: skip
+
+
+def test_stage_loop_rk4_on_a_linear_decay_is_its_stability_polynomial():
+    lam = -3.7
+    z = 0.1 * lam
+    closed_form = (1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24) ** 10 * 1.5
+    looped = stage_loop_solve(RK4, lambda t, y, a: a * y, jnp.asarray(1.5), lam, 1.0, 10)
+    np.testing.assert_allclose(looped, closed_form, rtol=1e-14)
+
+
+def test_stage_loop_refuses_a_tableau_with_a_longer_history():
+    with pytest.raises(ValueError, match="chain"):
+        stage_loop_solve(SOLVERS["bosh3"].tableau, field, Y0, None, 1.0, 4)
