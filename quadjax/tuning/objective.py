@@ -18,10 +18,12 @@ The gradient is taken through the fixed-step solve in reverse mode (``jax.grad``
 checkpointed loop, the default) or forward mode (``jax.jacfwd``: one tangent per free gain,
 pushed along with the solve). Reverse mode runs the Runge-Kutta stages in a loop
 (``SimSpec.stage_loop``): the same arithmetic as the unrolled stages, in a program that compiles
-in half the time at the same speed; forward mode keeps them unrolled, which is faster there. When the configured switching law is ``sign`` or ``sat``, the
-gradient is taken through ``tanh(k0 sigma)`` instead, with ``k0`` capped at ``smoothing.k0_max``
-(the derivative of ``sign`` is zero, and a steep boundary layer makes it explosive); every
-reported cost (training CMA-ES, validation, test) uses the configured controller.
+in half the time at the same speed; forward mode keeps them unrolled, which is faster there.
+
+When the configured switching law is ``sign`` or ``sat``, the gradient is taken through
+``tanh(k0 sigma)`` instead, with ``k0`` capped at ``smoothing.k0_max`` (the derivative of
+``sign`` is zero, and a steep boundary layer makes it explosive); every reported cost (training
+CMA-ES, validation, test) uses the configured controller.
 """
 
 from __future__ import annotations

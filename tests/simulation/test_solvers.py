@@ -78,12 +78,22 @@ def test_observed_order_on_a_forced_oscillator(name):
     assert abs(slope - choice.order) < 0.3, (slope, errors)
 
 
-def test_rk4_on_a_linear_decay_is_its_stability_polynomial():
+SOLVES = {
+    "unrolled": lambda field, y0, args, t1, n: fixed_step_solve(
+        UnrolledERK(RK4, 4), field, y0, args, t1, n
+    ),
+    "stage_loop": lambda field, y0, args, t1, n: stage_loop_solve(RK4, field, y0, args, t1, n),
+}
+
+
+@pytest.mark.parametrize("how", list(SOLVES))
+def test_rk4_on_a_linear_decay_is_its_stability_polynomial(how):
     """y' = lam y: N steps of RK4 give R(h lam)^N y0 with R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24,
-    and the gradient through the solve is that polynomial's derivative."""
+    and the gradient through the solve is that polynomial's derivative (stages unrolled or in a
+    loop)."""
 
     def solve(lam):
-        return fixed_step_solve(UnrolledERK(RK4, 4), lambda t, y, a: a * y, 1.5, lam, 1.0, 10)
+        return SOLVES[how](lambda t, y, a: a * y, jnp.asarray(1.5), lam, 1.0, 10)
 
     def closed_form(lam):
         z = 0.1 * lam
@@ -127,14 +137,6 @@ def test_stage_loop_is_the_unrolled_solve(name):
         jax.grad(lambda s: looped(s).sum())(0.8), jax.grad(lambda s: unrolled(s).sum())(0.8),
         rtol=1e-13,
     )  # fmt: skip
-
-
-def test_stage_loop_rk4_on_a_linear_decay_is_its_stability_polynomial():
-    lam = -3.7
-    z = 0.1 * lam
-    closed_form = (1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24) ** 10 * 1.5
-    looped = stage_loop_solve(RK4, lambda t, y, a: a * y, jnp.asarray(1.5), lam, 1.0, 10)
-    np.testing.assert_allclose(looped, closed_form, rtol=1e-14)
 
 
 def test_stage_loop_refuses_a_tableau_with_a_longer_history():
