@@ -335,20 +335,34 @@ best = min((lambda t0: (gradient(), time.perf_counter() - t0)[1])(time.perf_coun
 solve()
 solve_s = min((lambda t0: (solve(), time.perf_counter() - t0)[1])(time.perf_counter())
               for _ in range(2))
+peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # before the split below
+passes = {}
+if sys.argv[6] == "passes":  # the reverse gradient as two programs: jax.vjp, then its pullback
+    import dataclasses
+    from quadjax.tuning.objective import objective
+    looped = dataclasses.replace(static["spec"], stage_loop=True)
+    forward = jax.jit(lambda z_, s, st: jax.vjp(
+        lambda zz: objective(zz, s, st, static["gains"], looped, static["cost"])[0], z_))
+    pullback = jax.jit(lambda vjp_fn: vjp_fn(jnp.ones((), z.dtype))[0])
+    def best_of(fn, *args):
+        out = jax.block_until_ready(fn(*args))
+        return out, min((lambda t0: (jax.block_until_ready(fn(*args)), time.perf_counter() - t0)[1])(
+            time.perf_counter()) for _ in range(2))
+    (_, vjp_fn), passes["forward_pass_s"] = best_of(forward, z, seeds, stream)
+    _, passes["pullback_s"] = best_of(pullback, vjp_fn)
 print(json.dumps({"mode": mode, "batch": batch, "horizon_s": horizon, "first_call_s": first,
                   "first_gradient_from_start_s": since_start, "gradient_s": best,
                   "solve_s": solve_s, "ratio": best / solve_s,
-                  "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
-                  "value": float(value), "gradient": [float(g) for g in grad]}))
+                  "peak_gb": peak_gb, "value": float(value), "gradient": [float(g) for g in grad], **passes}))
 """
 
 TUNE_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "tune_paper.yaml"
 
 
-def _gradient_process(mode, batch, horizon, env, repeats=2):
+def _gradient_process(mode, batch, horizon, env, repeats=2, passes=False):
     proc = subprocess.run(
         [sys.executable, "-c", GRADIENT_SCRIPT, mode, str(batch), str(horizon), str(TUNE_CONFIG),
-         str(repeats)],
+         str(repeats), "passes" if passes else "-"],
         env=env, capture_output=True, text=True,
     )  # fmt: skip
     if proc.returncode != 0:
@@ -363,13 +377,15 @@ def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
     - reverse mode (``jax.grad``, the default) and forward mode (``jax.jacfwd``) over ``batch``
       ten-second trajectories: time against the forward solve of the same trajectories, first
       call with an empty compilation cache and with a filled one, peak memory;
+    - where the reverse gradient's time goes: ``jax.vjp``'s forward pass and its pullback,
+      timed as two programs;
     - the spread of the gradient over ``minibatches`` minibatches of 64 seeds;
     - its norm against the horizon (64 seeds)."""
     result = {"batch": batch}
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, QUADJAX_CACHE_DIR=str(Path(tmp) / "cache"))
         result["reverse_cold"] = _gradient_process("reverse", batch, 10.0, env)
-        result["reverse_warm"] = _gradient_process("reverse", batch, 10.0, env)
+        result["reverse_warm"] = _gradient_process("reverse", batch, 10.0, env, passes=True)
         result["forward"] = _gradient_process("forward", batch, 10.0, env, repeats=1)
     for key in ("reverse_cold", "reverse_warm", "forward"):
         r = result[key]
@@ -378,6 +394,17 @@ def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
             f"({r['solve_s']:.2f} s); first call {r['first_call_s']:.1f} s; peak {r['peak_gb']:.2f} GB",
             flush=True,
         )
+    rw = result["reverse_warm"]
+    result["passes"] = {
+        "forward_pass_s": rw["forward_pass_s"],
+        "pullback_s": rw["pullback_s"],
+        "pullback_ratio": rw["pullback_s"] / rw["solve_s"],
+    }
+    print(
+        f"  reverse gradient as two programs: forward pass {rw['forward_pass_s']:.2f} s, "
+        f"pullback {rw['pullback_s']:.2f} s = {result['passes']['pullback_ratio']:.1f}x the solve",
+        flush=True,
+    )
     forward, reverse = (
         np.asarray(result["forward"]["gradient"]),
         np.asarray(result["reverse_warm"]["gradient"]),
@@ -554,6 +581,13 @@ def markdown(report) -> str:
                   f"{fw['ratio']:.1f}x | {compile_forward:.1f} s | | {fw['peak_gb']:.2f} GB |", "",
                   f"Forward and reverse gradients agree to {g['forward_reverse_max_rel_diff']:.1e} "
                   "(largest difference over the largest component).", ""]  # fmt: skip
+        if g.get("passes"):
+            ps = g["passes"]
+            lines += ["The reverse gradient split into two programs, `jax.vjp`'s forward pass and "
+                      f"its pullback: the forward pass (stages looped, one carry kept a period) "
+                      f"takes {ps['forward_pass_s']:.2f} s, the pullback (each period recomputed, "
+                      f"then its stages transposed) {ps['pullback_s']:.2f} s, "
+                      f"{ps['pullback_ratio']:.1f}x the solve by itself (docs/performance.md).", ""]  # fmt: skip
         mb = g["minibatch"]
         lines += ["Spread of the gradient over 64-seed minibatches (std / |mean| per component): "
                   + ", ".join(f"{label} {r:.2f}" for label, r in zip(mb["labels"], mb["relative_std"]))
