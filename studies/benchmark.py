@@ -327,14 +327,14 @@ def gradient():
     return jax.block_until_ready(value_and_gradient(z, seeds, stream)[:2])
 def solve():
     return jax.block_until_ready(evaluate(rows, seeds, stream)[0])
+def best_of(fn, *args, repeats=2):  # seconds of the fastest of `repeats` calls
+    return min((lambda t0: (jax.block_until_ready(fn(*args)), time.perf_counter() - t0)[1])(
+        time.perf_counter()) for _ in range(repeats))
 t = time.perf_counter(); value, grad = gradient(); first = time.perf_counter() - t
 since_start = time.perf_counter() - start
-repeats = int(sys.argv[5])
-best = min((lambda t0: (gradient(), time.perf_counter() - t0)[1])(time.perf_counter())
-           for _ in range(repeats))
+best = best_of(gradient, repeats=int(sys.argv[5]))
 solve()
-solve_s = min((lambda t0: (solve(), time.perf_counter() - t0)[1])(time.perf_counter())
-              for _ in range(2))
+solve_s = best_of(solve)
 peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # before the split below
 passes = {}
 if sys.argv[6] == "passes":  # the reverse gradient as two programs: jax.vjp, then its pullback
@@ -344,12 +344,10 @@ if sys.argv[6] == "passes":  # the reverse gradient as two programs: jax.vjp, th
     forward = jax.jit(lambda z_, s, st: jax.vjp(
         lambda zz: objective(zz, s, st, static["gains"], looped, static["cost"])[0], z_))
     pullback = jax.jit(lambda vjp_fn: vjp_fn(jnp.ones((), z.dtype))[0])
-    def best_of(fn, *args):
-        out = jax.block_until_ready(fn(*args))
-        return out, min((lambda t0: (jax.block_until_ready(fn(*args)), time.perf_counter() - t0)[1])(
-            time.perf_counter()) for _ in range(2))
-    (_, vjp_fn), passes["forward_pass_s"] = best_of(forward, z, seeds, stream)
-    _, passes["pullback_s"] = best_of(pullback, vjp_fn)
+    _, vjp_fn = jax.block_until_ready(forward(z, seeds, stream))
+    passes["forward_pass_s"] = best_of(forward, z, seeds, stream)
+    jax.block_until_ready(pullback(vjp_fn))
+    passes["pullback_s"] = best_of(pullback, vjp_fn)
 print(json.dumps({"mode": mode, "batch": batch, "horizon_s": horizon, "first_call_s": first,
                   "first_gradient_from_start_s": since_start, "gradient_s": best,
                   "solve_s": solve_s, "ratio": best / solve_s,
