@@ -313,102 +313,140 @@ from quadjax.runtime import configure_from_environment
 configure_from_environment()
 from quadjax.tuning.config import load_tuning
 from quadjax.tuning.objective import Cost, Stream, evaluate, kept, seed_block, value_and_gradient
-mode, batch, horizon = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+GRADIENTS = {"reverse32": ("reverse", 32), "reverse64": ("reverse", 64), "forward": ("forward", 64)}
+names, batch, horizon = sys.argv[1].split(","), int(sys.argv[2]), float(sys.argv[3])  # of GRADIENTS
+repeats, split = int(sys.argv[5]), sys.argv[6] == "passes"
 tuning = load_tuning(sys.argv[4], [f"sim.t_final={horizon}", f"metrics.transient={horizon / 2}"])
 stream = Stream.of(tuning.stream("train"))
 static = dict(gains=tuning.gains, spec=tuning.scenario.spec(),
               cost=Cost.of(tuning.config.objective, tuning.config.smoothing))
+def how(name):
+    return dict(zip(("mode", "adjoint_precision"), GRADIENTS[name]))
 # What `quadjax tune` runs: kept modules, so that a filled cache also skips tracing.
-value_and_gradient, evaluate = kept(value_and_gradient, **static, mode=mode), kept(evaluate, **static)
+gradients = {name: kept(value_and_gradient, **static, **how(name)) for name in names}
+evaluate = kept(evaluate, **static)
 z = jnp.asarray(tuning.gains.coordinates(tuning.start_values()))
 seeds = jnp.asarray(seed_block(0, batch))
 rows = jnp.broadcast_to(z, (batch, z.shape[0]))
-def gradient():
-    return jax.block_until_ready(value_and_gradient(z, seeds, stream)[:2])
-def solve():
-    return jax.block_until_ready(evaluate(rows, seeds, stream)[0])
-def best_of(fn, *args, repeats=2):  # seconds of the fastest of `repeats` calls
-    return min((lambda t0: (jax.block_until_ready(fn(*args)), time.perf_counter() - t0)[1])(
-        time.perf_counter()) for _ in range(repeats))
-t = time.perf_counter(); value, grad = gradient(); first = time.perf_counter() - t
-since_start = time.perf_counter() - start
-best = best_of(gradient, repeats=int(sys.argv[5]))
-solve()
-solve_s = best_of(solve)
+def timed(fn, *args):  # seconds of one call, and its result
+    t0 = time.perf_counter(); out = jax.block_until_ready(fn(*args)); return time.perf_counter() - t0, out
+out = {}
+for name, gradient in gradients.items():
+    first, (value, grad, _) = timed(gradient, z, seeds, stream)
+    out[name] = {"first_call_s": first, "first_gradient_from_start_s": time.perf_counter() - start,
+                 "value": float(value), "gradient": [float(g) for g in grad]}
 peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # before the split below
-passes = {}
-if sys.argv[6] == "passes":  # the reverse gradient as two programs: jax.vjp, then its pullback
+timed(evaluate, rows, seeds, stream)
+# This machine's speed varies by up to 2x within minutes: the solve and each gradient are timed
+# in turn, and each keeps its fastest call.
+solve_s, best = float("inf"), dict.fromkeys(names, float("inf"))
+for _ in range(repeats):
+    solve_s = min(solve_s, timed(evaluate, rows, seeds, stream)[0])
+    for name, gradient in gradients.items():
+        best[name] = min(best[name], timed(gradient, z, seeds, stream)[0])
+for name in names:
+    out[name].update(gradient_s=best[name], solve_s=solve_s, ratio=best[name] / solve_s)
+if split:  # each reverse gradient as two programs: jax.vjp, then its pullback
     import dataclasses
-    from quadjax.tuning.objective import objective
-    looped = dataclasses.replace(static["spec"], stage_loop=True)
-    forward = jax.jit(lambda z_, s, st: jax.vjp(
-        lambda zz: objective(zz, s, st, static["gains"], looped, static["cost"])[0], z_))
-    pullback = jax.jit(lambda vjp_fn: vjp_fn(jnp.ones((), z.dtype))[0])
-    _, vjp_fn = jax.block_until_ready(forward(z, seeds, stream))
-    passes["forward_pass_s"] = best_of(forward, z, seeds, stream)
-    jax.block_until_ready(pullback(vjp_fn))
-    passes["pullback_s"] = best_of(pullback, vjp_fn)
-print(json.dumps({"mode": mode, "batch": batch, "horizon_s": horizon, "first_call_s": first,
-                  "first_gradient_from_start_s": since_start, "gradient_s": best,
-                  "solve_s": solve_s, "ratio": best / solve_s,
-                  "peak_gb": peak_gb, "value": float(value), "gradient": [float(g) for g in grad], **passes}))
+    from quadjax.tuning.objective import ADJOINT_DTYPES, objective
+    programs = {}
+    for name in names:
+        looped = dataclasses.replace(static["spec"], stage_loop=True,
+                                     adjoint_dtype=ADJOINT_DTYPES[how(name)["adjoint_precision"]])
+        forward = jax.jit(lambda z_, s, st, spec=looped: jax.vjp(
+            lambda zz: objective(zz, s, st, static["gains"], spec, static["cost"])[0], z_))
+        pullback = jax.jit(lambda vjp_fn: vjp_fn(jnp.ones((), z.dtype))[0])
+        timed(pullback, timed(forward, z, seeds, stream)[1][1])
+        programs[name] = forward, pullback
+    for name in names:
+        out[name].update(forward_pass_s=float("inf"), pullback_s=float("inf"))
+    for _ in range(max(2, repeats - 1)):
+        for name, (forward, pullback) in programs.items():
+            t, (_, vjp_fn) = timed(forward, z, seeds, stream)
+            out[name]["forward_pass_s"] = min(out[name]["forward_pass_s"], t)
+            out[name]["pullback_s"] = min(out[name]["pullback_s"], timed(pullback, vjp_fn)[0])
+print(json.dumps({"batch": batch, "horizon_s": horizon, "peak_gb": peak_gb, "gradients": out}))
 """
 
 TUNE_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "tune_paper.yaml"
 
 
-def _gradient_process(mode, batch, horizon, env, repeats=2, passes=False):
+def _gradient_process(names, batch, horizon, env, repeats=4, passes=False):
+    """One fresh process timing the gradients ``names`` (see GRADIENT_SCRIPT) and the solve."""
     proc = subprocess.run(
-        [sys.executable, "-c", GRADIENT_SCRIPT, mode, str(batch), str(horizon), str(TUNE_CONFIG),
+        [sys.executable, "-c", GRADIENT_SCRIPT, names, str(batch), str(horizon), str(TUNE_CONFIG),
          str(repeats), "passes" if passes else "-"],
         env=env, capture_output=True, text=True,
     )  # fmt: skip
     if proc.returncode != 0:
         raise RuntimeError(proc.stderr[-2000:])
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    rows = result.pop("gradients")
+    return {name: {**result, **row} for name, row in rows.items()}
 
 
 def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
     """The gradient of the tuning objective (configs/tune_paper.yaml's free gains and cost)
     through the solve, each figure from a fresh process:
 
-    - reverse mode (``jax.grad``, the default) and forward mode (``jax.jacfwd``) over ``batch``
-      ten-second trajectories: time against the forward solve of the same trajectories, first
-      call with an empty compilation cache and with a filled one, peak memory;
+    - reverse mode (``jax.grad``, the default) with its reverse pass in 64 bits (the default)
+      and in 32, and forward mode (``jax.jacfwd``) over ``batch`` ten-second trajectories: time
+      against the forward solve of the same trajectories, first call with an empty compilation
+      cache and with a filled one, peak memory, and how far the gradients differ;
     - where the reverse gradient's time goes: ``jax.vjp``'s forward pass and its pullback,
-      timed as two programs;
+      timed as two programs, for each precision;
     - the spread of the gradient over ``minibatches`` minibatches of 64 seeds;
     - its norm against the horizon (64 seeds)."""
     result = {"batch": batch}
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, QUADJAX_CACHE_DIR=str(Path(tmp) / "cache"))
-        result["reverse_cold"] = _gradient_process("reverse", batch, 10.0, env)
-        result["reverse_warm"] = _gradient_process("reverse", batch, 10.0, env, passes=True)
-        result["forward"] = _gradient_process("forward", batch, 10.0, env, repeats=1)
-    for key in ("reverse_cold", "reverse_warm", "forward"):
+        # each first call with an empty cache, in a process of its own
+        for key, name, repeats in (
+            ("reverse_cold", "reverse64", 4),
+            ("reverse32_cold", "reverse32", 4),
+            ("forward", "forward", 1),
+        ):
+            result[key] = _gradient_process(name, batch, 10.0, env, repeats)[name]
+        # with the cache filled, both reverse gradients and the solve timed in turn
+        warm = _gradient_process("reverse64,reverse32", batch, 10.0, env, 6, passes=True)
+        result["reverse_warm"], result["reverse32_warm"] = warm["reverse64"], warm["reverse32"]
+    for key in ("reverse_cold", "reverse32_cold", "forward", "reverse_warm", "reverse32_warm"):
         r = result[key]
         print(
             f"  {key}: gradient {r['gradient_s']:.2f} s = {r['ratio']:.1f}x the solve "
-            f"({r['solve_s']:.2f} s); first call {r['first_call_s']:.1f} s; peak {r['peak_gb']:.2f} GB",
+            f"({r['solve_s']:.2f} s); first call {r['first_call_s']:.1f} s; process peak "
+            f"{r['peak_gb']:.2f} GB",
             flush=True,
         )
-    rw = result["reverse_warm"]
-    result["passes"] = {
-        "forward_pass_s": rw["forward_pass_s"],
-        "pullback_s": rw["pullback_s"],
-        "pullback_ratio": rw["pullback_s"] / rw["solve_s"],
-    }
-    print(
-        f"  reverse gradient as two programs: forward pass {rw['forward_pass_s']:.2f} s, "
-        f"pullback {rw['pullback_s']:.2f} s = {result['passes']['pullback_ratio']:.1f}x the solve",
-        flush=True,
-    )
-    forward, reverse = (
-        np.asarray(result["forward"]["gradient"]),
-        np.asarray(result["reverse_warm"]["gradient"]),
+    for key, name in (("reverse_warm", "passes"), ("reverse32_warm", "passes32")):
+        rw = result[key]
+        result[name] = {
+            "forward_pass_s": rw["forward_pass_s"],
+            "pullback_s": rw["pullback_s"],
+            "pullback_ratio": rw["pullback_s"] / rw["solve_s"],
+        }
+        print(
+            f"  {key} as two programs: forward pass {rw['forward_pass_s']:.2f} s, pullback "
+            f"{rw['pullback_s']:.2f} s = {result[name]['pullback_ratio']:.1f}x the solve",
+            flush=True,
+        )
+    forward, reverse64, reverse = (
+        np.asarray(result[key]["gradient"]) for key in ("forward", "reverse_warm", "reverse32_warm")
     )
     result["forward_reverse_max_rel_diff"] = float(
-        np.max(np.abs(forward - reverse)) / np.max(np.abs(forward))
+        np.max(np.abs(forward - reverse64)) / np.max(np.abs(forward))
+    )
+    # the 32-bit reverse pass against the 64-bit one: per component, and over the largest
+    result["adjoint32_component_rel_diff"] = (
+        np.abs(reverse - reverse64) / np.abs(reverse64)
+    ).tolist()
+    result["adjoint32_max_rel_diff"] = float(
+        np.max(np.abs(reverse - reverse64)) / np.max(np.abs(reverse64))
+    )
+    print(
+        f"  32- against 64-bit reverse pass: {result['adjoint32_max_rel_diff']:.1e} of the largest "
+        f"component, at most {max(result['adjoint32_component_rel_diff']):.1e} of a component",
+        flush=True,
     )
     # Spread over minibatches, in this process (one compilation for all of them).
     from quadjax.tuning.config import load_tuning
@@ -421,7 +459,8 @@ def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
                   cost=Cost.of(tuning.config.objective, tuning.config.smoothing))  # fmt: skip
     z = jnp.asarray(tuning.gains.coordinates(tuning.start_values()))
     grads = np.asarray([
-        value_and_gradient(z, jnp.asarray(seed_block(64 * i, 64)), stream, **static, mode="reverse")[1]
+        value_and_gradient(z, jnp.asarray(seed_block(64 * i, 64)), stream, **static, mode="reverse",
+                           adjoint_precision=tuning.config.adjoint_precision)[1]
         for i in range(minibatches)
     ])  # fmt: skip
     mean, std = grads.mean(axis=0), grads.std(axis=0, ddof=1)
@@ -437,7 +476,7 @@ def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, QUADJAX_CACHE_DIR=str(Path(tmp) / "cache"))
         for horizon in horizons:
-            r = _gradient_process("reverse", 64, horizon, env, repeats=1)
+            r = _gradient_process("reverse64", 64, horizon, env, repeats=1)["reverse64"]
             norm = float(np.linalg.norm(r["gradient"]))
             rows.append({"horizon_s": horizon, "cost": r["value"], "gradient_norm": norm,
                          "gradient": r["gradient"]})  # fmt: skip
@@ -560,32 +599,48 @@ def markdown(report) -> str:
                   f"max {f['max_final_position_error_m']:.1e} m, median {f['median_final_position_error_m']:.1e} m."]  # fmt: skip
     if report.get("tuning_gradient"):
         g = report["tuning_gradient"]
-        rc, rw, fw = g["reverse_cold"], g["reverse_warm"], g["forward"]
-        compile_cold = rc["first_call_s"] - rc["gradient_s"]
-        compile_warm = rw["first_call_s"] - rw["gradient_s"]
+        fw = g["forward"]
+        reverse_rows = [(f"reverse (`grad`), {bits}-bit reverse pass{note}", g[f"{key}_cold"], g[f"{key}_warm"])
+                        for key, bits, note in (("reverse", 64, " (default)"), ("reverse32", 32, ""))
+                        if f"{key}_warm" in g]  # fmt: skip
+        rw = reverse_rows[0][2]
         compile_forward = fw["first_call_s"] - fw["gradient_s"]
         lines += ["", f"Gradient of the tuning objective (configs/tune_paper.yaml: "
                   f"{len(g['minibatch']['labels'])} free values, mean ISE cost) over {g['batch']} "
-                  f"ten-second trajectories, each mode in a fresh process. The forward solve of the "
-                  f"same trajectories ran at {g['batch'] / rw['solve_s']:.0f} trajectories/s here. "
-                  "Compilation is the first call less one gradient's time (the forward mode's "
-                  "with the cache filled by the reverse mode's runs, which it does not share):", "",
+                  f"ten-second trajectories. Each first call with an empty compilation cache ran "
+                  "in a process of its own (the peak memory is that process's); with the cache "
+                  "filled, one process timed the solve and both reverse gradients in turn, each "
+                  "keeping its fastest call, since this machine's speed varies within minutes. "
+                  f"The forward solve of the same trajectories ran at "
+                  f"{g['batch'] / rw['solve_s']:.0f} trajectories/s there. Compilation is the "
+                  "first call less one gradient's time (the forward mode's with the cache filled "
+                  "by the reverse mode's runs, which it does not share):", "",
                   "| mode | gradient | forward solve | ratio | compilation, empty cache | "
-                  "compilation, cache filled | peak memory |", "|---|---|---|---|---|---|---|",
-                  f"| reverse (`grad`, default) | {rw['gradient_s']:.2f} s | {rw['solve_s']:.2f} s | "
-                  f"{rw['ratio']:.1f}x | {compile_cold:.1f} s | {compile_warm:.1f} s | "
-                  f"{max(rc['peak_gb'], rw['peak_gb']):.2f} GB |",
-                  f"| forward (`jacfwd`) | {fw['gradient_s']:.2f} s | {fw['solve_s']:.2f} s | "
+                  "compilation, cache filled | peak memory |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+        lines += [f"| {name} | {w['gradient_s']:.2f} s | {w['solve_s']:.2f} s | {w['ratio']:.1f}x | "
+                  f"{c['first_call_s'] - c['gradient_s']:.1f} s | {w['first_call_s'] - w['gradient_s']:.1f} s | "
+                  f"{c['peak_gb']:.2f} GB |" for name, c, w in reverse_rows]  # fmt: skip
+        lines += [f"| forward (`jacfwd`) | {fw['gradient_s']:.2f} s | {fw['solve_s']:.2f} s | "
                   f"{fw['ratio']:.1f}x | {compile_forward:.1f} s | | {fw['peak_gb']:.2f} GB |", "",
-                  f"Forward and reverse gradients agree to {g['forward_reverse_max_rel_diff']:.1e} "
-                  "(largest difference over the largest component).", ""]  # fmt: skip
+                  f"Forward mode and the 64-bit reverse pass agree to {g['forward_reverse_max_rel_diff']:.1e} "
+                  "(largest difference over the largest component)."]  # fmt: skip
+        if "adjoint32_max_rel_diff" in g:
+            lines[-1] += (f" The 32-bit reverse pass differs from the 64-bit one by "
+                          f"{g['adjoint32_max_rel_diff']:.1e} of the largest component, and by at most "
+                          f"{max(g['adjoint32_component_rel_diff']):.1e} of a component.")  # fmt: skip
+        lines.append("")
         if g.get("passes"):
             ps = g["passes"]
-            lines += ["The reverse gradient split into two programs, `jax.vjp`'s forward pass and "
-                      f"its pullback: the forward pass (stages looped, one carry kept a period) "
-                      f"takes {ps['forward_pass_s']:.2f} s, the pullback (each period recomputed, "
-                      f"then its stages transposed) {ps['pullback_s']:.2f} s, "
-                      f"{ps['pullback_ratio']:.1f}x the solve by itself (docs/performance.md).", ""]  # fmt: skip
+            text = ("Each reverse gradient split into two programs, `jax.vjp`'s forward pass and "
+                    f"its pullback: the forward pass (stages looped, one carry kept a period) takes "
+                    f"{ps['forward_pass_s']:.2f} s and the pullback (each period recomputed, then "
+                    f"its stages transposed) {ps['pullback_s']:.2f} s, "
+                    f"{ps['pullback_ratio']:.1f}x the solve by itself")  # fmt: skip
+            if g.get("passes32"):
+                p32 = g["passes32"]
+                text += (f"; with the 32-bit reverse pass, {p32['forward_pass_s']:.2f} s and "
+                         f"{p32['pullback_s']:.2f} s, {p32['pullback_ratio']:.1f}x")  # fmt: skip
+            lines += [text + " (docs/performance.md).", ""]
         mb = g["minibatch"]
         lines += ["Spread of the gradient over 64-seed minibatches (std / |mean| per component): "
                   + ", ".join(f"{label} {r:.2f}" for label, r in zip(mb["labels"], mb["relative_std"]))

@@ -107,9 +107,10 @@ def lateral_block_superdiagonal(u1: Float[Array, ""], model: QuadrotorParams) ->
     return jnp.stack([one, u1 / model.m, one])
 
 
-def vertical_block_superdiagonal() -> Float[Array, "1"]:
-    r"""$A_3 = A_4 = [[0, 1], [0, 0]]$ of eq. (5), as its superdiagonal."""
-    return jnp.ones(1)
+def vertical_block_superdiagonal(dtype=None) -> Float[Array, "1"]:
+    r"""$A_3 = A_4 = [[0, 1], [0, 0]]$ of eq. (5), as its superdiagonal (in ``dtype``; None: the
+    default float)."""
+    return jnp.ones(1, dtype)
 
 
 def shift_matrix(superdiagonal: Float[Array, " n1"]) -> Float[Array, "n n"]:
@@ -187,7 +188,8 @@ def canonical_vector_field(
 ) -> Float[Array, "12"]:
     r"""$\dot{\mathcal Z} = A(u)\mathcal Z + \varphi(\mathcal Z, u)$, eq. (6), using the block structure."""
     Z, u = rows(Z), rows(u)
-    lateral, vertical = lateral_block_superdiagonal(u[0], model), vertical_block_superdiagonal()
+    lateral = lateral_block_superdiagonal(u[0], model)
+    vertical = vertical_block_superdiagonal(jnp.result_type(u[0]))
     linear = jnp.concatenate(
         [shift_matvec(lateral, Z[block]) for block in LATERAL_BLOCKS]
         + [shift_matvec(vertical, Z[block]) for block in VERTICAL_BLOCKS]

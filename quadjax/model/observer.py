@@ -178,7 +178,9 @@ def observer_vector_field(
         P_lateral=riccati_rhs(
             state.P_lateral, lateral_block_superdiagonal(u[0], model), gains.theta
         ),
-        P_vertical=riccati_rhs(state.P_vertical, vertical_block_superdiagonal(), gains.theta),
+        P_vertical=riccati_rhs(
+            state.P_vertical, vertical_block_superdiagonal(state.P_vertical.dtype), gains.theta
+        ),
     )
 
 
@@ -265,7 +267,7 @@ class HighGainObserver(AbstractObserver):
                 u,
                 y,
                 high_gain_observer_gain(lateral_block_superdiagonal(u[0], model), gains.theta),
-                high_gain_observer_gain(vertical_block_superdiagonal(), gains.theta),
+                high_gain_observer_gain(vertical_block_superdiagonal(u[0].dtype), gains.theta),
                 model,
             )
         )

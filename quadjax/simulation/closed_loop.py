@@ -16,6 +16,7 @@ only the discrete choices in :class:`SimSpec` are static, so a study compiles on
 from __future__ import annotations
 
 import abc
+import functools
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
@@ -164,6 +165,10 @@ class SimSpec:
     # fixed steps of a chain tableau (rk4) with the stages in a loop: the tuning's reverse-mode
     # gradient (quadjax.simulation.solvers.stage_loop_solve; not a scenario key)
     stage_loop: bool = False
+    # reverse mode recomputes and transposes each sample period in this floating dtype, e.g.
+    # "float32" (None: in the solve's; quadjax.simulation.closed_loop.low_precision_adjoint;
+    # not a scenario key)
+    adjoint_dtype: str | None = None
 
     @property
     def period(self) -> float:
@@ -395,6 +400,42 @@ def _integrate_period(state, t0, params, held_output, noise, gust, spec: SimSpec
     return lanes(solve_one)(state, args)
 
 
+def _floats_as(tree, dtypes):
+    """``tree`` with each floating leaf cast to ``dtypes`` (one dtype, or a tree of arrays
+    whose dtypes to take); other leaves (integers, booleans, float0 cotangents) unchanged."""
+    if not isinstance(dtypes, jnp.dtype):
+        return jax.tree.map(lambda a, like: _floats_as(a, like.dtype), tree, dtypes)
+    return jax.tree.map(
+        lambda a: a.astype(dtypes) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree
+    )
+
+
+def low_precision_adjoint(step, dtype):
+    """``step(*args)``, whose reverse mode recomputes ``step`` from the saved ``args`` cast to the
+    floating ``dtype`` and transposes it in ``dtype``; the cotangents come back in the
+    arguments' own dtypes.
+
+    For the loop over sample periods: the forward pass runs (and its value is) ``step`` in the
+    solve's precision and keeps each period's inputs; each period's linearisation restarts
+    from them, so the reduced precision's rounding does not accumulate along the trajectory,
+    only the cotangents' does (tests/tuning/test_objective.py measures the difference).
+    """
+
+    @jax.custom_vjp
+    def run(*args):
+        return step(*args)
+
+    def forward(*args):
+        return step(*args), args
+
+    def backward(args, cotangent):
+        _, pullback = jax.vjp(step, *_floats_as(args, dtype))
+        return _floats_as(pullback(_floats_as(cotangent, dtype)), args)
+
+    run.defvjp(forward, backward)
+    return run
+
+
 class SimulationResult(eqx.Module):
     metrics: dict[str, Array]  # metrics, survival metrics and divergence flags, per trajectory
     final_state: ClosedLoopState  # state at t_final (the last good state if diverged)
@@ -538,31 +579,42 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
             metrics=metrics_lib.init(dtype),
         )
 
-    def at_sample(carry, t, noise_k):
+    def at_sample(carry, t, noise_k, params, state0, spec):
         return lanes(lambda c, n, p, s0: _sample_step(c, t, n, p, s0, spec))(
             carry, noise_k, params, state0
         )
 
-    def interval(carry, inputs):
+    def interval(carry, inputs, params, state0, spec):
         k, noise_k, gust_k = inputs
-        carry, safe_state, held_output, record = at_sample(carry, k * period, noise_k)
+        t = k * spec.period
+        carry, safe_state, held_output, record = at_sample(carry, t, noise_k, params, state0, spec)
         if spec.save_trajectory and gust_k is not None:
             record["gust"] = gust_k
         next_state, ok = _integrate_period(
-            safe_state, k * period, params, held_output, noise_k, gust_k, spec
+            safe_state, t, params, held_output, noise_k, gust_k, spec
         )
         state = jax.tree.map(lambda a, b: jnp.where(carry.alive, a, b), next_state, carry.state)
         return eqx.tree_at(lambda c: (c.state, c.solver_ok), carry, (state, ok)), record
 
-    carry = lanes(initial_carry)(state0)
-    last = spec.n_samples - 1
     # Reverse mode keeps one carry per sample period and recomputes the period's steps, so
     # gradients through a long horizon need little memory (CSE is harmless inside a scan).
-    interval = jax.checkpoint(interval, prevent_cse=False)
+    period_step = functools.partial(interval, spec=spec)
+    if spec.adjoint_dtype is None:
+        period_step = jax.checkpoint(period_step, prevent_cse=False)
+    else:
+        period_step = low_precision_adjoint(period_step, jnp.dtype(spec.adjoint_dtype))
+
+    def scan_step(carry, inputs):
+        return period_step(carry, inputs, params, state0)
+
+    carry = lanes(initial_carry)(state0)
+    last = spec.n_samples - 1
     steps = jnp.arange(last, dtype=dtype)
     gust_steps = None if gust is None else gust[:last]
-    carry, records = jax.lax.scan(interval, carry, (steps, noise[:last], gust_steps))
-    carry, _, _, last_record = at_sample(carry, jnp.asarray(last, dtype) * period, noise[last])
+    carry, records = jax.lax.scan(scan_step, carry, (steps, noise[:last], gust_steps))
+    carry, _, _, last_record = at_sample(
+        carry, jnp.asarray(last, dtype) * period, noise[last], params, state0, spec
+    )
     if spec.save_trajectory and gust is not None:
         last_record["gust"] = gust[last]
     if spec.save_trajectory:

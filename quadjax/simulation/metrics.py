@@ -103,7 +103,7 @@ def update(
     yaw_error = jnp.abs(wrap_angle(s.X[8] - s.psi_ref))
     estimation_error = s.X_hat - s.X
     in_window = (s.t >= settings.transient).astype(acc.n_window.dtype)
-    torque_change = dot(jnp.abs(s.u[1:] - acc.previous_u[1:]), jnp.ones(3))
+    torque_change = dot(jnp.abs(s.u[1:] - acc.previous_u[1:]), jnp.ones(3, s.u.dtype))
     torque_change = jnp.where(jnp.isfinite(torque_change), torque_change, 0.0)
     return MetricAccumulator(
         n_window=acc.n_window + in_window,

@@ -155,10 +155,11 @@ def stage_loop_solve(tableau: Tableau, field, y0, args, t1, n_steps: int):
     c = (0.0, *tableau.c)
     a = (0.0, *(row[-1] for row in tableau.a_lower))
     per_stage = [(c[i], a[i], tableau.b[i]) for i in range(len(tableau.b))]
-    coefficients = jnp.asarray(per_stage * n_steps, jnp.result_type(float)).T
+    dtype = jax.tree.leaves(y0)[0].dtype
+    coefficients = jnp.asarray(per_stage * n_steps, dtype).T
     first = jnp.asarray([i == 0 for i in range(len(per_stage))] * n_steps)
     last = jnp.asarray([i == len(per_stage) - 1 for i in range(len(per_stage))] * n_steps)
-    step_start = jnp.repeat(jnp.arange(n_steps) * h, len(per_stage))
+    step_start = jnp.repeat(jnp.arange(n_steps, dtype=dtype) * h, len(per_stage))
 
     def stage(carry, inputs):
         y_step, k_previous, weighted = carry

@@ -19,6 +19,12 @@ checkpointed loop, the default) or forward mode (``jax.jacfwd``: one tangent per
 pushed along with the solve). Reverse mode runs the Runge-Kutta stages in a loop
 (``SimSpec.stage_loop``): the same arithmetic as the unrolled stages, in a program that compiles
 in half the time at the same speed; forward mode keeps them unrolled, which is faster there.
+With ``adjoint_precision: 32`` (the default is 64) reverse mode recomputes and transposes each
+sensor period in 32-bit floats from the 64-bit state the forward pass kept
+(:func:`quadjax.simulation.closed_loop.low_precision_adjoint`): the value, the trajectory and
+each period's starting point stay 64-bit, and the gradient differs from the 64-bit one by about
+1e-5 of a component, far below its spread over minibatches; it is about 15 % faster at 128
+trajectories a device and compiles about 12 s longer (docs/performance.md).
 
 When the configured switching law is ``sign`` or ``sat``, the gradient is taken through
 ``tanh(k0 sigma)`` instead, with ``k0`` capped at ``smoothing.k0_max`` (the derivative of
@@ -161,9 +167,15 @@ def objective(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost
     return aggregate(trajectory_cost(out, cost, spec.t_final), cost.risk), out
 
 
-@functools.partial(jax.jit, static_argnames=("gains", "spec", "cost", "mode"))
-def value_and_gradient(z, seed_index, stream: Stream, *, gains, spec, cost, mode):
-    """``(value, gradient, outcomes)`` of :func:`objective` in forward or reverse mode."""
+ADJOINT_DTYPES = {32: "float32", 64: None}  # adjoint_precision -> SimSpec.adjoint_dtype
+
+
+@functools.partial(jax.jit, static_argnames=("gains", "spec", "cost", "mode", "adjoint_precision"))
+def value_and_gradient(
+    z, seed_index, stream: Stream, *, gains, spec, cost, mode, adjoint_precision
+):
+    """``(value, gradient, outcomes)`` of :func:`objective` in forward or reverse mode, the
+    reverse pass in ``adjoint_precision`` bits (module docstring)."""
     if mode == "forward":
         gradient, (value, out) = jax.jacfwd(
             lambda z_: (lambda v, o: (v, (v, o)))(
@@ -172,7 +184,9 @@ def value_and_gradient(z, seed_index, stream: Stream, *, gains, spec, cost, mode
             has_aux=True,
         )(z)
     elif mode == "reverse":
-        looped = dataclasses.replace(spec, stage_loop=True)  # module docstring
+        looped = dataclasses.replace(
+            spec, stage_loop=True, adjoint_dtype=ADJOINT_DTYPES[adjoint_precision]
+        )
         (value, out), gradient = jax.value_and_grad(objective, has_aux=True)(
             z, seed_index, stream, gains, looped, cost
         )

@@ -222,7 +222,12 @@ class Session:
             updates, state = optimizer.update(grads, state, z)
             return optax.apply_updates(z, updates), state
 
-        gradient = kept(value_and_gradient, **self.static, mode=config.gradient)
+        gradient = kept(
+            value_and_gradient,
+            **self.static,
+            mode=config.gradient,
+            adjoint_precision=config.adjoint_precision,
+        )
         steps = config.steps
         bar = self._bar("adam", steps * self.n, run.trajectories)
         started = time.perf_counter()

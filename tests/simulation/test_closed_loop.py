@@ -251,6 +251,46 @@ def test_stage_loop_closed_loop_is_the_unrolled_one():
     np.testing.assert_allclose(grads[1], grads[0], rtol=1e-10)
 
 
+def test_a_32_bit_reverse_pass_differentiates_the_64_bit_loop():
+    """With ``adjoint_dtype`` the forward pass is the 64-bit loop, bit for bit, and the gradient,
+    transposed in 32 bits from the 64-bit state of every period, stays within the 32-bit
+    rounding of the 64-bit gradient (RK4, the paper's loop over 2 s)."""
+    cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
+    scenario = cfg.params()
+    looped = dataclasses.replace(cfg.spec(), stage_loop=True)
+    reduced = dataclasses.replace(looped, adjoint_dtype="float32")
+
+    def cost(gains, spec):
+        s = eqx.tree_at(lambda t: (t.observer.theta, t.controller.k_xi), scenario, tuple(gains))
+        return cl.simulate(s, jax.random.key(3), spec).metrics["ise_position"]
+
+    gains = jnp.asarray([2.0, 10.0])
+    values = [jax.jit(cost, static_argnums=1)(gains, spec) for spec in (looped, reduced)]
+    assert float(values[0]) == float(values[1])
+    grads = [jax.jit(jax.grad(cost), static_argnums=1)(gains, spec) for spec in (looped, reduced)]
+    relative = np.abs(np.asarray(grads[1]) - grads[0]) / np.abs(grads[0])
+    assert 1e-10 < relative.max() < 1e-4, relative
+
+
+@pytest.mark.parametrize(
+    "design",
+    ["", "observer.kind=high_gain", "observer.kind=ekf", "controller.kind=super_twisting",
+     "controller.kind=integral", "plant.actuators=lagged", "plant.aerodynamics=linear",
+     "reference.kind=helix", "controller.switching=sat", "sensor.sample_and_hold=true"],
+)  # fmt: skip
+def test_a_32_bit_loop_stays_32_bit_with_x64_on(design):
+    """No constant of the model promotes a 32-bit loop to 64 bits (what a 32-bit reverse pass
+    needs; a promotion would also change the loop's carry type, which scan refuses)."""
+    cfg = config(*filter(None, [design]))
+    to_32 = functools.partial(cl._floats_as, dtypes=jnp.dtype(jnp.float32))
+    params = broadcast(to_32(cfg.params()), 2)
+    keys = jax.random.split(jax.random.key(0), 2)
+    for spec in (cfg.spec(), dataclasses.replace(cfg.spec(), stage_loop=True)):
+        out = jax.eval_shape(functools.partial(cl.simulate_batch, spec=spec), params, keys)
+        floats = {a.dtype for a in jax.tree.leaves(out) if jnp.issubdtype(a.dtype, jnp.floating)}
+        assert floats == {jnp.dtype(jnp.float32)}, spec
+
+
 def test_state_feedback_differs_from_output_feedback():
     cfg = config("sim.t_final=3", "metrics.transient=1")
     out = run(cfg)

@@ -86,25 +86,46 @@ def central_differences(f, z, h=1e-5):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("mode", ["forward", "reverse"])
-def test_the_gradient_matches_central_differences(problem, mode):
+@pytest.mark.parametrize("mode, bits", [("forward", 64), ("reverse", 64), ("reverse", 32)])
+def test_the_gradient_matches_central_differences(problem, mode, bits):
     stream, static, z, seeds = problem
     value = jax.jit(lambda z_: objective(z_, seeds, stream, **static)[0])
     expected = central_differences(value, z)
-    got_value, gradient, out = value_and_gradient(z, seeds, stream, **static, mode=mode)
+    got_value, gradient, out = value_and_gradient(
+        z, seeds, stream, **static, mode=mode, adjoint_precision=bits
+    )
     assert float(got_value) == pytest.approx(float(value(z)), rel=1e-12)
     assert not bool(np.any(out["diverged"]))
+    # a 32-bit reverse pass rounds the cotangents to about 1e-7 at each stage
+    rtol = 1e-5 if bits == 64 else 1e-4
     np.testing.assert_allclose(
-        np.asarray(gradient), expected, rtol=1e-5, atol=1e-8 * np.abs(expected).max()
+        np.asarray(gradient), expected, rtol=rtol, atol=1e-8 * np.abs(expected).max()
     )
     assert np.all(expected != 0)  # every free value moves the cost
+
+
+@pytest.mark.slow
+def test_the_32_bit_reverse_pass_is_32_bit_and_close_to_the_64_bit_one(problem):
+    stream, static, z, seeds = problem
+    grads = {
+        bits: np.asarray(
+            value_and_gradient(z, seeds, stream, **static, mode="reverse", adjoint_precision=bits)[
+                1
+            ]
+        )
+        for bits in (32, 64)
+    }
+    difference = np.abs(grads[32] - grads[64]) / np.abs(grads[64])
+    assert 1e-9 < difference.max() < 1e-4, difference  # rounded in 32 bits, not 64
 
 
 def test_evaluation_equals_the_objective_per_trajectory(problem):
     """evaluate() of the configured controller (tanh here) gives the objective's costs."""
     stream, static, z, seeds = problem
     costs, _ = evaluate(jnp.broadcast_to(z, (4, z.shape[0])), seeds, stream, **static)
-    value, _, _ = value_and_gradient(z, seeds, stream, **static, mode="forward")
+    value, _, _ = value_and_gradient(
+        z, seeds, stream, **static, mode="forward", adjoint_precision=64
+    )
     assert float(jnp.mean(costs)) == pytest.approx(float(value), rel=1e-12)
 
 
