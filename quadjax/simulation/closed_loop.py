@@ -418,7 +418,7 @@ def low_precision_adjoint(step, dtype):
     For the loop over sample periods: the forward pass runs (and its value is) ``step`` in the
     solve's precision and keeps each period's inputs; each period's linearisation restarts
     from them, so the reduced precision's rounding does not accumulate along the trajectory,
-    only the cotangents' does (tests/tuning/test_objective.py measures the difference).
+    only the cotangents' does (tests/simulation/test_closed_loop.py measures the difference).
     """
 
     @jax.custom_vjp

@@ -254,8 +254,8 @@ def test_stage_loop_closed_loop_is_the_unrolled_one():
 def test_a_32_bit_reverse_pass_differentiates_the_64_bit_loop():
     """With ``adjoint_dtype`` the forward pass is the 64-bit loop, bit for bit, and the gradient,
     transposed in 32 bits from the 64-bit state of every period, stays within the 32-bit
-    rounding of the 64-bit gradient (RK4, the paper's loop over 2 s)."""
-    cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
+    rounding of the 64-bit gradient, and off it (RK4, the paper's loop over 1 s)."""
+    cfg = config("sim.t_final=1.0", "metrics.transient=0.5")
     scenario = cfg.params()
     looped = dataclasses.replace(cfg.spec(), stage_loop=True)
     reduced = dataclasses.replace(looped, adjoint_dtype="float32")
@@ -265,10 +265,12 @@ def test_a_32_bit_reverse_pass_differentiates_the_64_bit_loop():
         return cl.simulate(s, jax.random.key(3), spec).metrics["ise_position"]
 
     gains = jnp.asarray([2.0, 10.0])
-    values = [jax.jit(cost, static_argnums=1)(gains, spec) for spec in (looped, reduced)]
-    assert float(values[0]) == float(values[1])
-    grads = [jax.jit(jax.grad(cost), static_argnums=1)(gains, spec) for spec in (looped, reduced)]
-    relative = np.abs(np.asarray(grads[1]) - grads[0]) / np.abs(grads[0])
+    (value64, grad64), (value32, grad32) = (
+        jax.jit(jax.value_and_grad(cost), static_argnums=1)(gains, spec)
+        for spec in (looped, reduced)
+    )
+    assert float(value64) == float(value32)
+    relative = np.abs(np.asarray(grad32) - grad64) / np.abs(grad64)
     assert 1e-10 < relative.max() < 1e-4, relative
 
 

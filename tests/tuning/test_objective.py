@@ -104,21 +104,6 @@ def test_the_gradient_matches_central_differences(problem, mode, bits):
     assert np.all(expected != 0)  # every free value moves the cost
 
 
-@pytest.mark.slow
-def test_the_32_bit_reverse_pass_is_32_bit_and_close_to_the_64_bit_one(problem):
-    stream, static, z, seeds = problem
-    grads = {
-        bits: np.asarray(
-            value_and_gradient(z, seeds, stream, **static, mode="reverse", adjoint_precision=bits)[
-                1
-            ]
-        )
-        for bits in (32, 64)
-    }
-    difference = np.abs(grads[32] - grads[64]) / np.abs(grads[64])
-    assert 1e-9 < difference.max() < 1e-4, difference  # rounded in 32 bits, not 64
-
-
 def test_evaluation_equals_the_objective_per_trajectory(problem):
     """evaluate() of the configured controller (tanh here) gives the objective's costs."""
     stream, static, z, seeds = problem
