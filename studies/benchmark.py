@@ -43,6 +43,9 @@ import jax.numpy as jnp  # noqa: E402
 
 from quadjax import simulation as cl  # noqa: E402
 from quadjax.engine import compile_per_device, in_sub_batches  # noqa: E402
+from quadjax.tuning.config import TuneConfig  # noqa: E402
+
+DEFAULT_ADJOINT_PRECISION = TuneConfig.model_fields["adjoint_precision"].default
 
 HORIZON = ["sim.t_final=10", "metrics.transient=5"]
 
@@ -347,13 +350,11 @@ for _ in range(repeats):
 for name in names:
     out[name].update(gradient_s=best[name], solve_s=solve_s, ratio=best[name] / solve_s)
 if split:  # each reverse gradient as two programs: jax.vjp, then its pullback
-    import dataclasses
-    from quadjax.tuning.objective import ADJOINT_DTYPES, objective
+    from quadjax.tuning.objective import objective, reverse_spec
     programs = {}
     for name in names:
-        looped = dataclasses.replace(static["spec"], stage_loop=True,
-                                     adjoint_dtype=ADJOINT_DTYPES[how(name)["adjoint_precision"]])
-        forward = jax.jit(lambda z_, s, st, spec=looped: jax.vjp(
+        spec = reverse_spec(static["spec"], how(name)["adjoint_precision"])
+        forward = jax.jit(lambda z_, s, st, spec=spec: jax.vjp(
             lambda zz: objective(zz, s, st, static["gains"], spec, static["cost"])[0], z_))
         pullback = jax.jit(lambda vjp_fn: vjp_fn(jnp.ones((), z.dtype))[0])
         timed(pullback, timed(forward, z, seeds, stream)[1][1])
@@ -600,8 +601,10 @@ def markdown(report) -> str:
     if report.get("tuning_gradient"):
         g = report["tuning_gradient"]
         fw = g["forward"]
-        reverse_rows = [(f"reverse (`grad`), {bits}-bit reverse pass{note}", g[f"{key}_cold"], g[f"{key}_warm"])
-                        for key, bits, note in (("reverse", 64, " (default)"), ("reverse32", 32, ""))
+        reverse_rows = [(f"reverse (`grad`), {pass_}{note}", g[f"{key}_cold"], g[f"{key}_warm"])
+                        for key, bits, pass_ in (("reverse", 64, "64-bit checkpointed loop"),
+                                                 ("reverse32", 32, "32-bit pass from kept stage inputs"))
+                        for note in [" (default)" if bits == DEFAULT_ADJOINT_PRECISION else ""]
                         if f"{key}_warm" in g]  # fmt: skip
         rw = reverse_rows[0][2]
         compile_forward = fw["first_call_s"] - fw["gradient_s"]
@@ -638,8 +641,9 @@ def markdown(report) -> str:
                     f"{ps['pullback_ratio']:.1f}x the solve by itself")  # fmt: skip
             if g.get("passes32"):
                 p32 = g["passes32"]
-                text += (f"; with the 32-bit reverse pass, {p32['forward_pass_s']:.2f} s and "
-                         f"{p32['pullback_s']:.2f} s, {p32['pullback_ratio']:.1f}x")  # fmt: skip
+                text += (f"; with the 32-bit pass, {p32['forward_pass_s']:.2f} s (stages "
+                         f"unrolled, every stage's input kept) and {p32['pullback_s']:.2f} s "
+                         f"(the stages transposed from them), {p32['pullback_ratio']:.1f}x")  # fmt: skip
             lines += [text + " (docs/performance.md).", ""]
         mb = g["minibatch"]
         lines += ["Spread of the gradient over 64-seed minibatches (std / |mean| per component): "

@@ -70,6 +70,7 @@ DERIVED_FIELDS = {
                        ("plant", "model", "disturbance", "observer", "controller", "reference", "metrics")},
     SimSpec: {"save_trajectory": "set by the caller",
               "stage_loop": "set by the tuning's reverse-mode gradient",
+              "keep_stage_inputs": "set by the tuning's reverse-mode gradient",
               "adjoint_dtype": "set by the tuning's reverse-mode gradient"},
 }  # fmt: skip
 SURFACE_KEYS = ("poles_xi", "pole_psi", "lambda_xi", "lambda_psi")  # controller.*, YAML only

@@ -16,7 +16,6 @@ only the discrete choices in :class:`SimSpec` are static, so a study compiles on
 from __future__ import annotations
 
 import abc
-import functools
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
@@ -52,7 +51,13 @@ from ..model.wind import gust_sequence
 from ..settings import Choice, setting
 from . import metrics as metrics_lib
 from .divergence import divergence_reason, thrust_floor
-from .solvers import SOLVERS, fixed_step_solve, stage_loop_solve
+from .solvers import (
+    SOLVERS,
+    fixed_step_solve,
+    solve_keeping_stage_inputs,
+    stage_loop_solve,
+    stage_pullback,
+)
 
 FEEDBACKS: dict[str, type] = {}  # name -> class, filled by subclassing
 
@@ -162,12 +167,15 @@ class SimSpec:
         section="sensor", yaml_type=bool,
     )  # fmt: skip
     save_trajectory: bool = False  # keep one record per sensor sample (not a scenario key)
-    # fixed steps of a chain tableau (rk4) with the stages in a loop: the tuning's reverse-mode
-    # gradient (quadjax.simulation.solvers.stage_loop_solve; not a scenario key)
+    # fixed steps of a chain tableau (rk4) with the stages in a loop: the tuning's 64-bit
+    # reverse-mode gradient (quadjax.simulation.solvers.stage_loop_solve; not a scenario key)
     stage_loop: bool = False
-    # reverse mode recomputes and transposes each sample period in this floating dtype, e.g.
-    # "float32" (None: in the solve's; quadjax.simulation.closed_loop.low_precision_adjoint;
-    # not a scenario key)
+    # reverse mode keeps the input of every stage and transposes the stages from them, where
+    # the steps are fixed and the tableau a chain (euler, heun, rk4): the tuning's 32-bit
+    # gradient (quadjax.simulation.closed_loop.period_keeping_stage_inputs; not a scenario key)
+    keep_stage_inputs: bool = False
+    # the floating dtype those stage inputs are kept and transposed in, e.g. "float32" (None:
+    # the solve's; not a scenario key)
     adjoint_dtype: str | None = None
 
     @property
@@ -350,6 +358,17 @@ def lanes(fn):
     return jax.vmap(fn, in_axes=-1, out_axes=-1)
 
 
+def _period_field(t0, spec: SimSpec):
+    """The closed loop's vector field over the sample period from ``t0``, in the period's own
+    time tau, with ``args = (params, held_output, noise, gust)``."""
+
+    def field(tau, y, args):
+        params, held_output, noise, gust = args
+        return closed_loop_vector_field(t0 + tau, y, (params, held_output, noise, spec, gust))
+
+    return field
+
+
 def _integrate_period(state, t0, params, held_output, noise, gust, spec: SimSpec):
     """Integrate a batch (in the last axis) over one sample period; returns (state, solver_ok).
 
@@ -358,10 +377,7 @@ def _integrate_period(state, t0, params, held_output, noise, gust, spec: SimSpec
     """
     choice = SOLVERS[spec.solver]
 
-    def field(tau, y, args):
-        params, held_output, noise, gust = args
-        return closed_loop_vector_field(t0 + tau, y, (params, held_output, noise, spec, gust))
-
+    field = _period_field(t0, spec)
     args = (params, held_output, noise, gust)
     if spec.rtol is None:
         # Fixed steps: one solve of the whole batch, the model's functions taking the batch as
@@ -400,40 +416,102 @@ def _integrate_period(state, t0, params, held_output, noise, gust, spec: SimSpec
     return lanes(solve_one)(state, args)
 
 
-def _floats_as(tree, dtypes):
-    """``tree`` with each floating leaf cast to ``dtypes`` (one dtype, or a tree of arrays
-    whose dtypes to take); other leaves (integers, booleans, float0 cotangents) unchanged."""
-    if not isinstance(dtypes, jnp.dtype):
-        return jax.tree.map(lambda a, like: _floats_as(a, like.dtype), tree, dtypes)
-    return jax.tree.map(
-        lambda a: a.astype(dtypes) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree
+def _float_as(leaf, dtype):
+    """A floating ``leaf`` cast to ``dtype``; any other (integers, booleans, float0 cotangents)
+    unchanged."""
+    return leaf.astype(dtype) if jnp.issubdtype(leaf.dtype, jnp.floating) else leaf
+
+
+def _floats_as(tree, dtype):
+    """``tree`` with each floating leaf cast to ``dtype``."""
+    return jax.tree.map(lambda leaf: _float_as(leaf, dtype), tree)
+
+
+def _floats_like(tree, like):
+    """``tree`` with each floating leaf cast to the dtype of its counterpart in ``like``."""
+    return jax.tree.map(lambda leaf, other: _float_as(leaf, other.dtype), tree, like)
+
+
+def keeps_stage_inputs(spec: SimSpec) -> bool:
+    """Whether reverse mode keeps every stage's input (``spec.keep_stage_inputs``, where the
+    steps are fixed and the tableau a chain); otherwise it checkpoints each sample period."""
+    return (
+        spec.keep_stage_inputs
+        and spec.rtol is None
+        and SOLVERS[spec.solver].tableau.chain
+        and not spec.save_trajectory
     )
 
 
-def low_precision_adjoint(step, dtype):
-    """``step(*args)``, whose reverse mode recomputes ``step`` from the saved ``args`` cast to the
-    floating ``dtype`` and transposes it in ``dtype``; the cotangents come back in the
-    arguments' own dtypes.
+def period_keeping_stage_inputs(begin, end, spec: SimSpec, dtype):
+    """One sample period, ``(carry, inputs, params, state0) -> (carry, None)``, whose reverse
+    mode keeps the input of every stage in ``dtype`` and transposes the stages from them.
 
-    For the loop over sample periods: the forward pass runs (and its value is) ``step`` in the
-    solve's precision and keeps each period's inputs; each period's linearisation restarts
-    from them, so the reduced precision's rounding does not accumulate along the trajectory,
-    only the cotangents' does (tests/simulation/test_closed_loop.py measures the difference).
+    ``begin(carry, inputs, params, state0)`` gives ``(carry, safe_state, held_output)`` at the
+    period's sample, the period is integrated from ``safe_state`` by
+    :func:`~quadjax.simulation.solvers.solve_keeping_stage_inputs`, and
+    ``end(carry, next_state)`` gives the carry after it. The forward pass is the solve's, in its
+    precision; the reverse pass recomputes ``begin`` from the period's inputs and transposes it,
+    ``end`` and the stages (:func:`~quadjax.simulation.solvers.stage_pullback`), all in
+    ``dtype``, and returns the cotangents in the inputs' own dtypes. Nothing is recomputed from
+    the period's start, at the price of one state per stage in memory. In a reduced ``dtype``
+    every stage restarts from its kept input, so rounding does not accumulate along the
+    trajectory, only in the cotangents (tests/simulation/test_closed_loop.py measures it).
     """
+    tableau = SOLVERS[spec.solver].tableau
+
+    def integrate(safe_state, inputs, params, held_output):
+        k, noise_k, gust_k = inputs
+        with jax.numpy_rank_promotion("allow"):
+            return solve_keeping_stage_inputs(
+                tableau, _period_field(k * spec.period, spec), safe_state,
+                (params, held_output, noise_k, gust_k), spec.period, spec.substeps,
+            )  # fmt: skip
+
+    def forward(carry, inputs, params, state0):
+        carry_at_sample, safe_state, held_output = begin(carry, inputs, params, state0)
+        next_state, stage_inputs = integrate(safe_state, inputs, params, held_output)
+        kept = (carry, inputs, params, state0), _floats_as(stage_inputs, dtype)
+        return (end(carry_at_sample, next_state), None), kept
 
     @jax.custom_vjp
-    def run(*args):
-        return step(*args)
+    def period(carry, inputs, params, state0):
+        return forward(carry, inputs, params, state0)[0]
 
-    def forward(*args):
-        return step(*args), args
+    def backward(kept, cotangent):
+        args, stage_inputs = kept
+        carry, inputs, params, state0 = _floats_as(args, dtype)
+        (carry_at_sample, safe_state, held_output), begin_pullback = jax.vjp(
+            begin, carry, inputs, params, state0
+        )
+        # end is linear in next_state: any state stands in for it
+        _, end_pullback = jax.vjp(end, carry_at_sample, safe_state)
+        ct_carry_at_sample, ct_next_state = end_pullback(_floats_as(cotangent[0], dtype))
+        k, noise_k, gust_k = inputs
+        with jax.numpy_rank_promotion("allow"):
+            ct_safe_state, ct_solve = stage_pullback(
+                tableau, _period_field(k * spec.period, spec), stage_inputs,
+                (params, held_output, noise_k, gust_k), spec.period, spec.substeps,
+                ct_next_state,
+            )  # fmt: skip
+        ct_params_solve, ct_held_output, ct_noise_solve, ct_gust_solve = ct_solve
+        ct_carry, ct_inputs, ct_params, ct_state0 = begin_pullback(
+            (ct_carry_at_sample, ct_safe_state, ct_held_output)
+        )
+        ct_k, ct_noise, ct_gust = ct_inputs
+        ct_inputs = (ct_k, *_add_floats((ct_noise, ct_gust), (ct_noise_solve, ct_gust_solve)))
+        ct_params = _add_floats(ct_params, ct_params_solve)
+        return _floats_like((ct_carry, ct_inputs, ct_params, ct_state0), args)
 
-    def backward(args, cotangent):
-        _, pullback = jax.vjp(step, *_floats_as(args, dtype))
-        return _floats_as(pullback(_floats_as(cotangent, dtype)), args)
+    period.defvjp(forward, backward)
+    return period
 
-    run.defvjp(forward, backward)
-    return run
+
+def _add_floats(tree, other):
+    """``tree + other`` leaf by leaf where floating; ``tree``'s other leaves (float0) as they are."""
+    return jax.tree.map(
+        lambda a, b: a + b if jnp.issubdtype(a.dtype, jnp.inexact) else a, tree, other
+    )
 
 
 class SimulationResult(eqx.Module):
@@ -579,30 +657,40 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
             metrics=metrics_lib.init(dtype),
         )
 
-    def at_sample(carry, t, noise_k, params, state0, spec):
+    def at_sample(carry, t, noise_k, params, state0):
         return lanes(lambda c, n, p, s0: _sample_step(c, t, n, p, s0, spec))(
             carry, noise_k, params, state0
         )
 
-    def interval(carry, inputs, params, state0, spec):
+    def begin_period(carry, inputs, params, state0):
         k, noise_k, gust_k = inputs
-        t = k * spec.period
-        carry, safe_state, held_output, record = at_sample(carry, t, noise_k, params, state0, spec)
+        return at_sample(carry, k * period, noise_k, params, state0)
+
+    def end_period(carry, next_state, ok):
+        state = jax.tree.map(lambda a, b: jnp.where(carry.alive, a, b), next_state, carry.state)
+        return eqx.tree_at(lambda c: (c.state, c.solver_ok), carry, (state, ok))
+
+    def interval(carry, inputs, params, state0):
+        k, noise_k, gust_k = inputs
+        carry, safe_state, held_output, record = begin_period(carry, inputs, params, state0)
         if spec.save_trajectory and gust_k is not None:
             record["gust"] = gust_k
         next_state, ok = _integrate_period(
-            safe_state, t, params, held_output, noise_k, gust_k, spec
+            safe_state, k * period, params, held_output, noise_k, gust_k, spec
         )
-        state = jax.tree.map(lambda a, b: jnp.where(carry.alive, a, b), next_state, carry.state)
-        return eqx.tree_at(lambda c: (c.state, c.solver_ok), carry, (state, ok)), record
+        return end_period(carry, next_state, ok), record
 
-    # Reverse mode keeps one carry per sample period and recomputes the period's steps, so
-    # gradients through a long horizon need little memory (CSE is harmless inside a scan).
-    period_step = functools.partial(interval, spec=spec)
-    if spec.adjoint_dtype is None:
-        period_step = jax.checkpoint(period_step, prevent_cse=False)
+    if keeps_stage_inputs(spec):
+        period_step = period_keeping_stage_inputs(
+            lambda *args: begin_period(*args)[:3],
+            lambda carry, next_state: end_period(carry, next_state, jnp.ones_like(carry.solver_ok)),
+            spec,
+            jnp.dtype(spec.adjoint_dtype or dtype),
+        )
     else:
-        period_step = low_precision_adjoint(period_step, jnp.dtype(spec.adjoint_dtype))
+        # Reverse mode keeps one carry per sample period and recomputes the period's steps, so
+        # gradients through a long horizon need little memory (CSE is harmless in a scan).
+        period_step = jax.checkpoint(interval, prevent_cse=False)
 
     def scan_step(carry, inputs):
         return period_step(carry, inputs, params, state0)
@@ -613,7 +701,7 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
     gust_steps = None if gust is None else gust[:last]
     carry, records = jax.lax.scan(scan_step, carry, (steps, noise[:last], gust_steps))
     carry, _, _, last_record = at_sample(
-        carry, jnp.asarray(last, dtype) * period, noise[last], params, state0, spec
+        carry, jnp.asarray(last, dtype) * period, noise[last], params, state0
     )
     if spec.save_trajectory and gust is not None:
         last_record["gust"] = gust[last]

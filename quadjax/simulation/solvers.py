@@ -24,6 +24,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,23 @@ def fixed_step_solve(solver: UnrolledERK, field, y0, args, t1, n_steps: int):
     return solve(y0, args)
 
 
+def _stage_schedule(tableau: Tableau, t1, n_steps: int, dtype):
+    """The stages of ``n_steps`` steps of a chain ``tableau`` in order: the step ``h`` and, per
+    stage, its $(c_i, a_{i,i-1}, b_i)$, whether it is its step's first and last, and its step's
+    start time."""
+    if not tableau.chain:
+        raise ValueError("a stage loop needs a tableau whose stages form a chain")
+    h = t1 / n_steps
+    c = (0.0, *tableau.c)
+    a = (0.0, *(row[-1] for row in tableau.a_lower))
+    per_stage = [(c[i], a[i], tableau.b[i]) for i in range(len(tableau.b))]
+    coefficients = jnp.asarray(per_stage * n_steps, dtype).T
+    first = jnp.asarray([i == 0 for i in range(len(per_stage))] * n_steps)
+    last = jnp.asarray([i == len(per_stage) - 1 for i in range(len(per_stage))] * n_steps)
+    step_start = jnp.repeat(jnp.arange(n_steps, dtype=dtype) * h, len(per_stage))
+    return h, (tuple(coefficients), first, last, step_start)
+
+
 def stage_loop_solve(tableau: Tableau, field, y0, args, t1, n_steps: int):
     """What :func:`fixed_step_solve` computes with :class:`UnrolledERK` of a chain ``tableau``
     (:attr:`Tableau.chain`), the ``n_steps`` x stages evaluations of ``field`` run as one
@@ -149,17 +167,7 @@ def stage_loop_solve(tableau: Tableau, field, y0, args, t1, n_steps: int):
     before it transposes them and keeps only the carries (y at the step's start, the last
     stage, the weighted sum of the stages).
     """
-    if not tableau.chain:
-        raise ValueError("a stage loop needs a tableau whose stages form a chain")
-    h = t1 / n_steps
-    c = (0.0, *tableau.c)
-    a = (0.0, *(row[-1] for row in tableau.a_lower))
-    per_stage = [(c[i], a[i], tableau.b[i]) for i in range(len(tableau.b))]
-    dtype = jax.tree.leaves(y0)[0].dtype
-    coefficients = jnp.asarray(per_stage * n_steps, dtype).T
-    first = jnp.asarray([i == 0 for i in range(len(per_stage))] * n_steps)
-    last = jnp.asarray([i == len(per_stage) - 1 for i in range(len(per_stage))] * n_steps)
-    step_start = jnp.repeat(jnp.arange(n_steps, dtype=dtype) * h, len(per_stage))
+    h, schedule = _stage_schedule(tableau, t1, n_steps, jax.tree.leaves(y0)[0].dtype)
 
     def stage(carry, inputs):
         y_step, k_previous, weighted = carry
@@ -176,9 +184,88 @@ def stage_loop_solve(tableau: Tableau, field, y0, args, t1, n_steps: int):
 
     stage = jax.checkpoint(stage, prevent_cse=False)
     zeros = jax.tree.map(jnp.zeros_like, y0)
-    inputs = (tuple(coefficients), first, last, step_start)
-    (y, _, _), _ = jax.lax.scan(stage, (y0, zeros, zeros), inputs)
+    (y, _, _), _ = jax.lax.scan(stage, (y0, zeros, zeros), schedule)
     return y
+
+
+def solve_keeping_stage_inputs(tableau: Tableau, field, y0, args, t1, n_steps: int):
+    """``(y(t1), stage_inputs)``: ``n_steps`` steps of a chain ``tableau`` (:attr:`Tableau.chain`)
+    with their stages written out, the arithmetic of :class:`UnrolledERK`, and the state each
+    stage evaluated ``field`` at, stacked along a leading axis (steps x stages, in order), for
+    :func:`stage_pullback`. The time of a stage is $t_0 + c_i h$ with $h$ = ``t1 / n_steps``."""
+    h, _ = _stage_schedule(tableau, t1, n_steps, jax.tree.leaves(y0)[0].dtype)
+    c = (0.0, *tableau.c)
+    a = (0.0, *(row[-1] for row in tableau.a_lower))
+
+    def step(y, t_step):
+        inputs, stages = [y], [field(t_step, y, args)]
+        for c_i, a_i in zip(c[1:], a[1:]):
+            inputs.append(jax.tree.map(lambda y_, k, a_i=a_i: y_ + h * (a_i * k), y, stages[-1]))
+            stages.append(field(t_step + c_i * h, inputs[-1], args))
+
+        def combine(y_, *ks):
+            return y_ + h * functools.reduce(operator.add, [b * k for b, k in zip(tableau.b, ks)])
+
+        return jax.tree.map(combine, y, *stages), jax.tree.map(lambda *x: jnp.stack(x), *inputs)
+
+    dtype = jax.tree.leaves(y0)[0].dtype
+    y, stage_inputs = jax.lax.scan(step, y0, jnp.arange(n_steps, dtype=dtype) * h)
+    return y, jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), stage_inputs)
+
+
+def stage_pullback(tableau: Tableau, field, stage_inputs, args, t1, n_steps: int, cotangent):
+    r"""``(cotangent of y0, cotangent of args)`` of :func:`solve_keeping_stage_inputs`'s
+    $y(t_1)$, given the ``cotangent`` of $y(t_1)$ and the ``stage_inputs`` it kept.
+
+    The stages transposed in one ``lax.scan`` from the last to the first: each transposes the
+    linearisation of ``field`` at its kept input (one evaluation recomputed), so no step is
+    recomputed from its start, and the program holds one copy of the vector field's VJP. With
+    $Y_i = y_0 + h a_{i,i-1} k_{i-1}$, $k_i = f(Y_i)$ and $y_1 = y_0 + h \sum_i b_i k_i$:
+    $ar k_i = h b_i ar y_1 + h a_{i+1,i} ar Y_{i+1}$, $ar Y_i = (\partial f/\partial
+    y)^T ar k_i$ and $ar y_0 = ar y_1 + \sum_i ar Y_i$. The arithmetic runs in the dtype
+    of ``stage_inputs``, which ``args`` and ``cotangent`` must share; non-floating leaves of
+    ``args`` get ``float0`` cotangents.
+    """
+    dtype = jax.tree.leaves(stage_inputs)[0].dtype
+    h, schedule = _stage_schedule(tableau, t1, n_steps, dtype)
+    leaves, treedef = jax.tree.flatten(args)
+    inexact = [jnp.issubdtype(leaf.dtype, jnp.inexact) for leaf in leaves]
+
+    def args_of(floats):
+        floats = iter(floats)
+        return treedef.unflatten([next(floats) if f else x for x, f in zip(leaves, inexact)])
+
+    floats = [x for x, f in zip(leaves, inexact) if f]
+
+    def transposed_stage(carry, inputs):
+        # cotangents of the stage's outputs: y after it (y1 past a step's last stage), its
+        # k, and the weighted sum of the step's stages so far; and of args so far
+        ct_y, ct_k, ct_weighted, ct_floats = carry
+        ((c_i, a_i, b_i), is_first, is_last, t_step), y_in = inputs
+        ct_weighted = jax.tree.map(lambda w, y: jnp.where(is_last, h * y, w), ct_weighted, ct_y)
+        ct_k = jax.tree.map(lambda k, w: k + b_i * w, ct_k, ct_weighted)
+        _, field_pullback = jax.vjp(
+            lambda y, fl: field(t_step + c_i * h, y, args_of(fl)), y_in, floats
+        )
+        ct_y_in, ct_floats_stage = field_pullback(ct_k)
+        ct_y = jax.tree.map(operator.add, ct_y, ct_y_in)
+        ct_k_previous = jax.tree.map(lambda y: h * (a_i * y), ct_y_in)
+        ct_floats = jax.tree.map(operator.add, ct_floats, ct_floats_stage)
+        return (ct_y, ct_k_previous, ct_weighted, ct_floats), None
+
+    zeros = jax.tree.map(jnp.zeros_like, cotangent)
+    (ct_y0, _, _, ct_floats), _ = jax.lax.scan(
+        transposed_stage,
+        (cotangent, zeros, zeros, jax.tree.map(jnp.zeros_like, floats)),
+        (schedule, stage_inputs),
+        reverse=True,
+    )
+    ct_floats = iter(ct_floats)
+    ct_args = [
+        next(ct_floats) if f else np.zeros(x.shape, jax.dtypes.float0)
+        for x, f in zip(leaves, inexact)
+    ]
+    return ct_y0, treedef.unflatten(ct_args)
 
 
 @dataclass(frozen=True)

@@ -14,17 +14,19 @@ the penalty's value is what pushes CMA-ES, and the risk measure's mean, away fro
 Over a minibatch of $n$ trajectories the objective is the mean of $c$, its CVaR at level
 $\alpha$ (the mean of the $\lceil \alpha n\rceil$ largest costs) or its $q$-quantile.
 
-The gradient is taken through the fixed-step solve in reverse mode (``jax.grad`` through the
-checkpointed loop, the default) or forward mode (``jax.jacfwd``: one tangent per free gain,
-pushed along with the solve). Reverse mode runs the Runge-Kutta stages in a loop
+The gradient is taken through the fixed-step solve in reverse mode (``jax.grad``, the
+default) or forward mode (``jax.jacfwd``: one tangent per free gain, pushed along with the
+solve). With ``adjoint_precision: 64`` (the default) reverse mode differentiates through the
+checkpointed loop over sample periods, its Runge-Kutta stages in a loop
 (``SimSpec.stage_loop``): the same arithmetic as the unrolled stages, in a program that compiles
 in half the time at the same speed; forward mode keeps them unrolled, which is faster there.
-With ``adjoint_precision: 32`` (the default is 64) reverse mode recomputes and transposes each
-sensor period in 32-bit floats from the 64-bit state the forward pass kept
-(:func:`quadjax.simulation.closed_loop.low_precision_adjoint`): the value, the trajectory and
-each period's starting point stay 64-bit, and the gradient differs from the 64-bit one by about
-1e-5 of a component, far below its spread over minibatches; it is about 15 % faster at 128
-trajectories a device and compiles about 12 s longer (docs/performance.md).
+With ``adjoint_precision: 32`` the forward pass keeps every stage's input in 32 bits and the
+reverse pass transposes the stages from them in 32 bits
+(:func:`quadjax.simulation.closed_loop.period_keeping_stage_inputs`): nothing is recomputed
+from a period's start, the value and the trajectory stay 64-bit, and the gradient differs from
+the 64-bit one by a few 1e-6 of a component, far below its spread over minibatches; it is about
+a third faster, for twice the memory (docs/performance.md). Where the steps are adaptive or the
+tableau not a chain, reverse mode checkpoints each period in 64 bits.
 
 When the configured switching law is ``sign`` or ``sat``, the gradient is taken through
 ``tanh(k0 sigma)`` instead, with ``k0`` capped at ``smoothing.k0_max`` (the derivative of
@@ -167,7 +169,18 @@ def objective(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost
     return aggregate(trajectory_cost(out, cost, spec.t_final), cost.risk), out
 
 
-ADJOINT_DTYPES = {32: "float32", 64: None}  # adjoint_precision -> SimSpec.adjoint_dtype
+# adjoint_precision -> reverse mode's program: in 64 bits the checkpointed loop over sample
+# periods, its stages in a loop; in 32 bits every stage's input kept, and the stages
+# transposed from them
+REVERSE_PASSES = {
+    32: {"stage_loop": True, "keep_stage_inputs": True, "adjoint_dtype": "float32"},
+    64: {"stage_loop": True, "keep_stage_inputs": False, "adjoint_dtype": None},
+}
+
+
+def reverse_spec(spec: SimSpec, adjoint_precision: int) -> SimSpec:
+    """The spec reverse mode runs with ``adjoint_precision`` bits (:data:`REVERSE_PASSES`)."""
+    return dataclasses.replace(spec, **REVERSE_PASSES[adjoint_precision])
 
 
 @functools.partial(jax.jit, static_argnames=("gains", "spec", "cost", "mode", "adjoint_precision"))
@@ -184,11 +197,8 @@ def value_and_gradient(
             has_aux=True,
         )(z)
     elif mode == "reverse":
-        looped = dataclasses.replace(
-            spec, stage_loop=True, adjoint_dtype=ADJOINT_DTYPES[adjoint_precision]
-        )
         (value, out), gradient = jax.value_and_grad(objective, has_aux=True)(
-            z, seed_index, stream, gains, looped, cost
+            z, seed_index, stream, gains, reverse_spec(spec, adjoint_precision), cost
         )
     else:
         raise ValueError(f"gradient mode must be 'forward' or 'reverse', not {mode!r}")

@@ -251,14 +251,38 @@ def test_stage_loop_closed_loop_is_the_unrolled_one():
     np.testing.assert_allclose(grads[1], grads[0], rtol=1e-10)
 
 
-def test_a_32_bit_reverse_pass_differentiates_the_64_bit_loop():
-    """With ``adjoint_dtype`` the forward pass is the 64-bit loop, bit for bit, and the gradient,
-    transposed in 32 bits from the 64-bit state of every period, stays within the 32-bit
-    rounding of the 64-bit gradient, and off it (RK4, the paper's loop over 1 s)."""
+def test_keeping_stage_inputs_runs_and_differentiates_the_paper_loop():
+    """The 32-bit tuning gradient's program in 64 bits (every stage's input kept, the stages
+    transposed from them) runs the paper's loop to rounding, and gives the gradient that
+    autodiff through the checkpointed loop gives."""
     cfg = config("sim.t_final=1.0", "metrics.transient=0.5")
     scenario = cfg.params()
-    looped = dataclasses.replace(cfg.spec(), stage_loop=True)
-    reduced = dataclasses.replace(looped, adjoint_dtype="float32")
+    checkpointed, kept = cfg.spec(), dataclasses.replace(cfg.spec(), keep_stage_inputs=True)
+    assert cl.keeps_stage_inputs(kept) and not cl.keeps_stage_inputs(checkpointed)
+    a = cl.simulate_jit(scenario, jax.random.key(3), checkpointed)
+    b = cl.simulate_jit(scenario, jax.random.key(3), kept)
+    assert tree_allclose(a.metrics, b.metrics, rtol=1e-11, atol=1e-14)
+    assert tree_allclose(a.final_state, b.final_state, rtol=1e-11, atol=1e-13)
+
+    def cost(gains, spec):
+        s = eqx.tree_at(lambda t: (t.observer.theta, t.controller.k_xi), scenario, tuple(gains))
+        return cl.simulate(s, jax.random.key(3), spec).metrics["ise_position"]
+
+    gains = jnp.asarray([2.0, 10.0])
+    grads = [
+        jax.jit(jax.grad(cost), static_argnums=1)(gains, spec) for spec in (checkpointed, kept)
+    ]
+    np.testing.assert_allclose(grads[1], grads[0], rtol=1e-10)
+
+
+def test_a_32_bit_reverse_pass_differentiates_the_64_bit_loop():
+    """With ``adjoint_dtype`` the forward pass is the 64-bit loop, bit for bit, and the gradient,
+    transposed in 32 bits from the kept stage inputs, stays within the 32-bit rounding of the
+    64-bit gradient, and off it (RK4, the paper's loop over 1 s)."""
+    cfg = config("sim.t_final=1.0", "metrics.transient=0.5")
+    scenario = cfg.params()
+    kept = dataclasses.replace(cfg.spec(), keep_stage_inputs=True)
+    reduced = dataclasses.replace(kept, adjoint_dtype="float32")
 
     def cost(gains, spec):
         s = eqx.tree_at(lambda t: (t.observer.theta, t.controller.k_xi), scenario, tuple(gains))
@@ -266,8 +290,7 @@ def test_a_32_bit_reverse_pass_differentiates_the_64_bit_loop():
 
     gains = jnp.asarray([2.0, 10.0])
     (value64, grad64), (value32, grad32) = (
-        jax.jit(jax.value_and_grad(cost), static_argnums=1)(gains, spec)
-        for spec in (looped, reduced)
+        jax.jit(jax.value_and_grad(cost), static_argnums=1)(gains, spec) for spec in (kept, reduced)
     )
     assert float(value64) == float(value32)
     relative = np.abs(np.asarray(grad32) - grad64) / np.abs(grad64)
@@ -284,10 +307,13 @@ def test_a_32_bit_loop_stays_32_bit_with_x64_on(design):
     """No constant of the model promotes a 32-bit loop to 64 bits (what a 32-bit reverse pass
     needs; a promotion would also change the loop's carry type, which scan refuses)."""
     cfg = config(*filter(None, [design]))
-    to_32 = functools.partial(cl._floats_as, dtypes=jnp.dtype(jnp.float32))
+    to_32 = functools.partial(cl._floats_as, dtype=jnp.float32)
     params = broadcast(to_32(cfg.params()), 2)
     keys = jax.random.split(jax.random.key(0), 2)
-    for spec in (cfg.spec(), dataclasses.replace(cfg.spec(), stage_loop=True)):
+    for spec in (
+        cfg.spec(),
+        dataclasses.replace(cfg.spec(), stage_loop=True, keep_stage_inputs=True),
+    ):
         out = jax.eval_shape(functools.partial(cl.simulate_batch, spec=spec), params, keys)
         floats = {a.dtype for a in jax.tree.leaves(out) if jnp.issubdtype(a.dtype, jnp.floating)}
         assert floats == {jnp.dtype(jnp.float32)}, spec

@@ -12,8 +12,12 @@ from quadjax.simulation.solvers import (
     Tableau,
     UnrolledERK,
     fixed_step_solve,
+    solve_keeping_stage_inputs,
     stage_loop_solve,
+    stage_pullback,
 )
+
+from ..helpers import tree_allclose
 
 # A damped oscillator with a time-dependent forcing: y' = A y + (0, sin 3t).
 A = jnp.array([[0.0, 1.0], [-4.0, -0.5]])
@@ -78,19 +82,39 @@ def test_observed_order_on_a_forced_oscillator(name):
     assert abs(slope - choice.order) < 0.3, (slope, errors)
 
 
+def kept_stages_solve(tableau, field, y0, args, t1, n):
+    """:func:`solve_keeping_stage_inputs` with its reverse mode by :func:`stage_pullback`."""
+
+    @jax.custom_vjp
+    def solve(y0, args):
+        return solve_keeping_stage_inputs(tableau, field, y0, args, t1, n)[0]
+
+    def forward(y0, args):
+        y1, stage_inputs = solve_keeping_stage_inputs(tableau, field, y0, args, t1, n)
+        return y1, (stage_inputs, args)
+
+    def backward(kept, cotangent):
+        stage_inputs, args = kept
+        return stage_pullback(tableau, field, stage_inputs, args, t1, n, cotangent)
+
+    solve.defvjp(forward, backward)
+    return solve(y0, args)
+
+
 SOLVES = {
     "unrolled": lambda field, y0, args, t1, n: fixed_step_solve(
         UnrolledERK(RK4, 4), field, y0, args, t1, n
     ),
     "stage_loop": lambda field, y0, args, t1, n: stage_loop_solve(RK4, field, y0, args, t1, n),
+    "kept_stages": lambda field, y0, args, t1, n: kept_stages_solve(RK4, field, y0, args, t1, n),
 }
 
 
 @pytest.mark.parametrize("how", list(SOLVES))
 def test_rk4_on_a_linear_decay_is_its_stability_polynomial(how):
     """y' = lam y: N steps of RK4 give R(h lam)^N y0 with R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24,
-    and the gradient through the solve is that polynomial's derivative (stages unrolled or in a
-    loop)."""
+    and the gradient through the solve is that polynomial's derivative (by autodiff of the
+    unrolled stages or of the stage loop, or transposed from the kept stage inputs)."""
 
     def solve(lam):
         return SOLVES[how](lambda t, y, a: a * y, jnp.asarray(1.5), lam, 1.0, 10)
@@ -119,6 +143,43 @@ def test_the_chain_tableaus_are_the_one_stage_history_methods():
 
 
 @pytest.mark.parametrize("name", CHAINS)
+def test_the_kept_stage_inputs_are_the_unrolled_solve_and_its_vjp(name):
+    """The solve keeping its stage inputs is the unrolled one to rounding, keeps one state per
+    stage (the first, y0), and its pullback is the VJP of the unrolled solve, for a field with
+    a time dependence, a state-dependent Jacobian and parameters (an integer one included)."""
+    choice = SOLVERS[name]
+
+    def nonlinear(t, y, args):
+        gains, power = args
+        return {
+            "a": -gains[0] * y["a"] * y["b"] + jnp.sin(3.0 * t),
+            "b": y["a"] ** power - gains[1] * y["b"],
+        }
+
+    y0 = {"a": jnp.asarray([0.3, 0.5]), "b": jnp.asarray([1.0, -0.2])}
+    args = (jnp.asarray([0.7, 1.1]), jnp.asarray(2))
+    t1, n = 0.5, 3
+
+    def unrolled(y, gains):
+        return fixed_step_solve(choice.fixed_step_solver(), nonlinear, y, (gains, args[1]), t1, n)
+
+    y1, stage_inputs = solve_keeping_stage_inputs(choice.tableau, nonlinear, y0, args, t1, n)
+    expected, pullback = jax.vjp(unrolled, y0, args[0])
+    assert tree_allclose(y1, expected, rtol=1e-15)
+    assert stage_inputs["a"].shape == (n * len(choice.tableau.b), 2)
+    np.testing.assert_array_equal(stage_inputs["a"][0], y0["a"])
+
+    cotangent = {"a": jnp.asarray([1.0, -2.0]), "b": jnp.asarray([0.5, 0.25])}
+    ct_y0, (ct_gains, ct_power) = stage_pullback(
+        choice.tableau, nonlinear, stage_inputs, args, t1, n, cotangent
+    )
+    expected_y0, expected_gains = pullback(cotangent)
+    assert tree_allclose(ct_y0, expected_y0, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(ct_gains, expected_gains, rtol=1e-13)
+    assert ct_power.dtype == jax.dtypes.float0
+
+
+@pytest.mark.parametrize("name", CHAINS)
 def test_stage_loop_is_the_unrolled_solve(name):
     """Stages in a loop: the unrolled solver's result and gradient, to rounding."""
     tableau = SOLVERS[name].tableau
@@ -139,6 +200,8 @@ def test_stage_loop_is_the_unrolled_solve(name):
     )  # fmt: skip
 
 
-def test_stage_loop_refuses_a_tableau_with_a_longer_history():
+def test_the_stage_loops_refuse_a_tableau_with_a_longer_history():
     with pytest.raises(ValueError, match="chain"):
         stage_loop_solve(SOLVERS["bosh3"].tableau, field, Y0, None, 1.0, 4)
+    with pytest.raises(ValueError, match="chain"):
+        solve_keeping_stage_inputs(SOLVERS["bosh3"].tableau, field, Y0, None, 1.0, 4)
