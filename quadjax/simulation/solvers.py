@@ -140,15 +140,19 @@ def fixed_step_solve(solver: UnrolledERK, field, y0, args, t1, n_steps: int):
     return solve(y0, args)
 
 
+def _chain_coefficients(tableau: Tableau):
+    """$(c_i)$ and $(a_{i,i-1})$ of each stage of a chain ``tableau`` (0 for the first)."""
+    if not tableau.chain:
+        raise ValueError("a stage loop needs a tableau whose stages form a chain")
+    return (0.0, *tableau.c), (0.0, *(row[-1] for row in tableau.a_lower))
+
+
 def _stage_schedule(tableau: Tableau, t1, n_steps: int, dtype):
     """The stages of ``n_steps`` steps of a chain ``tableau`` in order: the step ``h`` and, per
     stage, its $(c_i, a_{i,i-1}, b_i)$, whether it is its step's first and last, and its step's
     start time."""
-    if not tableau.chain:
-        raise ValueError("a stage loop needs a tableau whose stages form a chain")
+    c, a = _chain_coefficients(tableau)
     h = t1 / n_steps
-    c = (0.0, *tableau.c)
-    a = (0.0, *(row[-1] for row in tableau.a_lower))
     per_stage = [(c[i], a[i], tableau.b[i]) for i in range(len(tableau.b))]
     coefficients = jnp.asarray(per_stage * n_steps, dtype).T
     first = jnp.asarray([i == 0 for i in range(len(per_stage))] * n_steps)
@@ -193,9 +197,8 @@ def solve_keeping_stage_inputs(tableau: Tableau, field, y0, args, t1, n_steps: i
     with their stages written out, the arithmetic of :class:`UnrolledERK`, and the state each
     stage evaluated ``field`` at, stacked along a leading axis (steps x stages, in order), for
     :func:`stage_pullback`. The time of a stage is $t_0 + c_i h$ with $h$ = ``t1 / n_steps``."""
-    h, _ = _stage_schedule(tableau, t1, n_steps, jax.tree.leaves(y0)[0].dtype)
-    c = (0.0, *tableau.c)
-    a = (0.0, *(row[-1] for row in tableau.a_lower))
+    c, a = _chain_coefficients(tableau)
+    h = t1 / n_steps
 
     def step(y, t_step):
         inputs, stages = [y], [field(t_step, y, args)]
