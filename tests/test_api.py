@@ -39,6 +39,10 @@ def cli(*args, env=None):
     return proc.stdout
 
 
+# One test worker runs this module, so that its module fixtures are made once.
+pytestmark = pytest.mark.xdist_group("api")
+
+
 @pytest.fixture(scope="module")
 def study_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("api") / "api.yaml"

@@ -1,4 +1,4 @@
-"""End to end, as a user runs it: quadjax run / reproduce."""
+"""End to end, as a user runs it: quadjax demo (which reproduces the paper) and quadjax run."""
 
 import json
 import os
@@ -29,11 +29,9 @@ def quadjax_cli(*args):
     return proc.stdout
 
 
-@pytest.mark.slow
-def test_reproduce_converges_with_and_without_noise(tmp_path):
-    """The paper's section 6 over 15 s: converged to xi_d, psi_d in both cases."""
-    out = tmp_path / "paper"
-    quadjax_cli("reproduce", "--out", str(out))
+def assert_paper_reproduced(out):
+    """The paper's section 6 over 15 s in ``out`` (as ``quadjax reproduce`` writes it):
+    converged to xi_d, psi_d with and without noise, every figure and both trajectories."""
     noisy = json.loads((out / "metrics.json").read_text())["metrics"]
     clean = json.loads((out / "noise_free" / "metrics.json").read_text())["metrics"]
     for metrics in (noisy, clean):
@@ -54,6 +52,17 @@ def test_reproduce_converges_with_and_without_noise(tmp_path):
         assert ds.sizes["time"] == 1501 and float(ds["time"][-1]) == 15.0
         assert {"X", "X_hat", "u", "sigma", "y_meas", "reference", "rotor_speed"} <= set(ds)
         assert (folder / "config.yaml").exists()
+
+
+def test_reproduce_takes_overrides_and_writes_both_runs(tmp_path):
+    """The command on its own (the demo runs it in full): the paper with and without noise."""
+    out = tmp_path / "paper"
+    quadjax_cli("reproduce", "--set", "sim.t_final=1", "--set", "metrics.transient=0.5",
+                "--out", str(out))  # fmt: skip
+    for folder, noise in ((out, 0.2), (out / "noise_free", 0.0)):
+        with xr.open_dataset(folder / "trajectory.nc") as ds:
+            assert ds.sizes["time"] == 101
+        assert f"noise_std: {noise}" in (folder / "config.yaml").read_text()
 
 
 def test_run_with_overrides_writes_its_files(tmp_path):
@@ -123,8 +132,7 @@ def test_demo_reproduces_the_paper_sweeps_and_reports(tmp_path):
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert f"open the report: {tmp_path / 'demo' / 'report.html'}" in proc.stdout
-    assert (tmp_path / "paper" / "metrics.json").exists()
-    assert (tmp_path / "paper" / "noise_free" / "summary.png").exists()
+    assert_paper_reproduced(tmp_path / "paper")  # the demo's first step is `quadjax reproduce`
     assert (tmp_path / "demo" / "theorem1.csv").exists()
     html = (tmp_path / "demo" / "report.html").read_text()
     assert "Theorem 1 certifies" in html and html.count("<img ") == 6

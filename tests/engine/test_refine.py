@@ -46,6 +46,10 @@ def test_only_undecided_cells_get_seeds_up_to_the_limits():
     assert next_round(budget, n, k, spent=2)[0].tolist() == [1]
 
 
+# One test worker runs this module, so that its module fixtures are made once.
+pytestmark = pytest.mark.xdist_group("refine")
+
+
 @pytest.fixture(scope="module")
 def study_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("refine") / "refine.yaml"

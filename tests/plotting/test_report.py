@@ -33,6 +33,10 @@ def cli(*args, check=True):
     return proc
 
 
+# One test worker runs this module, so that its module fixtures are made once.
+pytestmark = pytest.mark.xdist_group("report")
+
+
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     root = tmp_path_factory.mktemp("report")

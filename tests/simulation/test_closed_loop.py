@@ -30,20 +30,20 @@ def final_position(cfg, solver, dt, seed=0):
 ORDER_TEST = ("sim.t_final=0.5", "metrics.transient=0.2")
 
 
-@functools.cache
 def order_test_reference():
     return final_position(config(*ORDER_TEST), "dopri8", 0.01 / 128)
 
 
 @pytest.mark.parametrize("solver, order", [("rk4", 4), ("heun", 2), ("bosh3", 3)])
 def test_observed_convergence_order(solver, order):
-    """log(error) vs log(dt) has the solver's nominal slope (paper loop, noise on, 0.5 s)."""
+    """Halving the step divides the change of the result by 2^order (paper loop, noise on,
+    0.5 s): the order observed from three steps, with no reference solution. That the limit is
+    the right one, tests/test_baselines.py shows against SciPy."""
     cfg = config(*ORDER_TEST)
-    reference = order_test_reference()
-    dts = 0.01 / np.array([4, 8, 16])
-    errors = [np.linalg.norm(final_position(cfg, solver, dt) - reference) for dt in dts]
-    slope = np.polyfit(np.log(dts), np.log(errors), 1)[0]
-    assert abs(slope - order) < 0.25, (slope, errors)
+    x = [final_position(cfg, solver, 0.01 / n) for n in (4, 8, 16)]
+    changes = np.linalg.norm(x[0] - x[1]), np.linalg.norm(x[1] - x[2])
+    observed = np.log2(changes[0] / changes[1])
+    assert abs(observed - order) < 0.25, (observed, changes)
 
 
 def test_results_do_not_depend_on_the_step_beyond_solver_error():
@@ -212,88 +212,98 @@ def test_divergence_reasons_are_one_table():
     assert len(set(DIVERGENCE_REASONS)) == len(DIVERGENCE_REASONS)
 
 
+# The closed loop's reverse-mode programs, each compiled once (tens of seconds apiece) and
+# shared by the four tests below, which run on one test worker: the paper's loop over 1 s, the
+# gradient of its position cost with respect to (observer.theta, controller.k_xi).
+GRADIENT_TEST = ("sim.t_final=1.0", "metrics.transient=0.5")
+GRADIENT_AT = jnp.asarray([2.0, 10.0])
+GRADIENT_PROGRAMS = {  # SimSpec changes of each program
+    "checkpointed": {},
+    "stage loop": {"stage_loop": True},
+    "kept stage inputs": {"keep_stage_inputs": True},
+    "kept stage inputs, 32-bit": {"keep_stage_inputs": True, "adjoint_dtype": "float32"},
+}
+shares_gradients = pytest.mark.xdist_group("closed-loop-gradients")
+
+
+GRADIENT_SCENARIO = config(*GRADIENT_TEST)
+GRADIENT_PARAMS = GRADIENT_SCENARIO.params()
+
+
+def gradient_spec(program):
+    return dataclasses.replace(GRADIENT_SCENARIO.spec(), **GRADIENT_PROGRAMS[program])
+
+
+def position_cost(gains, spec):
+    scenario = eqx.tree_at(
+        lambda t: (t.observer.theta, t.controller.k_xi), GRADIENT_PARAMS, tuple(gains)
+    )
+    return cl.simulate(scenario, jax.random.key(3), spec).metrics["ise_position"]
+
+
+@functools.cache
+def paper_gradient(program):
+    """(value, gradient) of the position cost through the program ``program``."""
+    value_and_grad = jax.jit(jax.value_and_grad(position_cost), static_argnums=1)
+    value, grad = value_and_grad(GRADIENT_AT, gradient_spec(program))
+    return float(value), np.asarray(grad)
+
+
+@functools.cache
+def paper_run(program):
+    return cl.simulate_jit(GRADIENT_PARAMS, jax.random.key(3), gradient_spec(program))
+
+
+@shares_gradients
 def test_gradient_through_the_solve_matches_finite_differences():
-    cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
-    spec = cfg.spec()
-    scenario = cfg.params()
-
-    def cost(k_xi, theta):
-        s = eqx.tree_at(lambda t: (t.controller.k_xi, t.observer.theta), scenario, (k_xi, theta))
-        return cl.simulate(s, jax.random.key(1), spec).metrics["ise_position"]
-
-    k_xi, theta = jnp.asarray(10.0), jnp.asarray(2.0)
-    grad = jax.jit(jax.grad(cost, argnums=(0, 1)))(k_xi, theta)
+    cost = jax.jit(position_cost, static_argnums=1)
+    spec = gradient_spec("checkpointed")
+    value, grad = paper_gradient("checkpointed")
+    assert value == pytest.approx(float(cost(GRADIENT_AT, spec)), rel=1e-13)
     h = 1e-4
-    cost_jit = jax.jit(cost)
-    fd_k = (cost_jit(k_xi + h, theta) - cost_jit(k_xi - h, theta)) / (2 * h)
-    fd_theta = (cost_jit(k_xi, theta + h) - cost_jit(k_xi, theta - h)) / (2 * h)
-    np.testing.assert_allclose(grad[0], fd_k, rtol=1e-4)
-    np.testing.assert_allclose(grad[1], fd_theta, rtol=1e-4)
-    assert abs(float(grad[0])) > 0
+    for i in range(2):
+        e = jnp.zeros(2).at[i].set(h)
+        fd = (cost(GRADIENT_AT + e, spec) - cost(GRADIENT_AT - e, spec)) / (2 * h)
+        np.testing.assert_allclose(grad[i], fd, rtol=1e-4)
+    assert np.all(grad != 0)
 
 
+@shares_gradients
 def test_stage_loop_closed_loop_is_the_unrolled_one():
     """The stages in a loop (the reverse-mode tuning gradient's program) run the paper's loop
     to rounding, and differentiate it the same way."""
-    cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
-    scenario = cfg.params()
-    unrolled, looped = cfg.spec(), dataclasses.replace(cfg.spec(), stage_loop=True)
-    a = cl.simulate_jit(scenario, jax.random.key(3), unrolled)
-    b = cl.simulate_jit(scenario, jax.random.key(3), looped)
+    a, b = paper_run("checkpointed"), paper_run("stage loop")
     assert tree_allclose(a.metrics, b.metrics, rtol=1e-11, atol=1e-14)
     assert tree_allclose(a.final_state, b.final_state, rtol=1e-11, atol=1e-13)
-
-    def cost(theta, spec):
-        s = eqx.tree_at(lambda t: t.observer.theta, scenario, theta)
-        return cl.simulate(s, jax.random.key(3), spec).metrics["ise_position"]
-
-    grads = [jax.jit(jax.grad(cost), static_argnums=1)(2.0, spec) for spec in (unrolled, looped)]
-    np.testing.assert_allclose(grads[1], grads[0], rtol=1e-10)
+    np.testing.assert_allclose(
+        paper_gradient("stage loop")[1], paper_gradient("checkpointed")[1], rtol=1e-10
+    )
 
 
+@shares_gradients
 def test_keeping_stage_inputs_runs_and_differentiates_the_paper_loop():
     """The 32-bit tuning gradient's program in 64 bits (every stage's input kept, the stages
     transposed from them) runs the paper's loop to rounding, and gives the gradient that
     autodiff through the checkpointed loop gives."""
-    cfg = config("sim.t_final=1.0", "metrics.transient=0.5")
-    scenario = cfg.params()
-    checkpointed, kept = cfg.spec(), dataclasses.replace(cfg.spec(), keep_stage_inputs=True)
-    assert cl.keeps_stage_inputs(kept) and not cl.keeps_stage_inputs(checkpointed)
-    a = cl.simulate_jit(scenario, jax.random.key(3), checkpointed)
-    b = cl.simulate_jit(scenario, jax.random.key(3), kept)
+    kept = gradient_spec("kept stage inputs")
+    assert cl.keeps_stage_inputs(kept) and not cl.keeps_stage_inputs(gradient_spec("checkpointed"))
+    a, b = paper_run("checkpointed"), paper_run("kept stage inputs")
     assert tree_allclose(a.metrics, b.metrics, rtol=1e-11, atol=1e-14)
     assert tree_allclose(a.final_state, b.final_state, rtol=1e-11, atol=1e-13)
-
-    def cost(gains, spec):
-        s = eqx.tree_at(lambda t: (t.observer.theta, t.controller.k_xi), scenario, tuple(gains))
-        return cl.simulate(s, jax.random.key(3), spec).metrics["ise_position"]
-
-    gains = jnp.asarray([2.0, 10.0])
-    grads = [
-        jax.jit(jax.grad(cost), static_argnums=1)(gains, spec) for spec in (checkpointed, kept)
-    ]
-    np.testing.assert_allclose(grads[1], grads[0], rtol=1e-10)
+    np.testing.assert_allclose(
+        paper_gradient("kept stage inputs")[1], paper_gradient("checkpointed")[1], rtol=1e-10
+    )
 
 
+@shares_gradients
 def test_a_32_bit_reverse_pass_differentiates_the_64_bit_loop():
     """With ``adjoint_dtype`` the forward pass is the 64-bit loop, bit for bit, and the gradient,
     transposed in 32 bits from the kept stage inputs, stays within the 32-bit rounding of the
     64-bit gradient, and off it (RK4, the paper's loop over 1 s)."""
-    cfg = config("sim.t_final=1.0", "metrics.transient=0.5")
-    scenario = cfg.params()
-    kept = dataclasses.replace(cfg.spec(), keep_stage_inputs=True)
-    reduced = dataclasses.replace(kept, adjoint_dtype="float32")
-
-    def cost(gains, spec):
-        s = eqx.tree_at(lambda t: (t.observer.theta, t.controller.k_xi), scenario, tuple(gains))
-        return cl.simulate(s, jax.random.key(3), spec).metrics["ise_position"]
-
-    gains = jnp.asarray([2.0, 10.0])
-    (value64, grad64), (value32, grad32) = (
-        jax.jit(jax.value_and_grad(cost), static_argnums=1)(gains, spec) for spec in (kept, reduced)
-    )
-    assert float(value64) == float(value32)
-    relative = np.abs(np.asarray(grad32) - grad64) / np.abs(grad64)
+    value64, grad64 = paper_gradient("kept stage inputs")
+    value32, grad32 = paper_gradient("kept stage inputs, 32-bit")
+    assert value64 == value32
+    relative = np.abs(grad32 - grad64) / np.abs(grad64)
     assert 1e-10 < relative.max() < 1e-4, relative
 
 

@@ -77,24 +77,28 @@ def problem():
     return stream, static, z, jnp.asarray(seed_block(0, 4))
 
 
-def central_differences(f, z, h=1e-5):
+@pytest.fixture(scope="module")
+def central_differences(problem, h=1e-5):
+    """The objective's value at z and its central differences, one compiled program for both."""
+    stream, static, z, seeds = problem
+    value = jax.jit(lambda z_: objective(z_, seeds, stream, **static)[0])
     grads = []
     for i in range(z.shape[0]):
         e = jnp.zeros_like(z).at[i].set(h)
-        grads.append((f(z + e) - f(z - e)) / (2 * h))
-    return np.asarray(grads)
+        grads.append((value(z + e) - value(z - e)) / (2 * h))
+    return float(value(z)), np.asarray(grads)
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("objective-differences")  # one worker computes the differences once
 @pytest.mark.parametrize("mode, bits", [("forward", 64), ("reverse", 64), ("reverse", 32)])
-def test_the_gradient_matches_central_differences(problem, mode, bits):
+def test_the_gradient_matches_central_differences(problem, central_differences, mode, bits):
     stream, static, z, seeds = problem
-    value = jax.jit(lambda z_: objective(z_, seeds, stream, **static)[0])
-    expected = central_differences(value, z)
+    expected_value, expected = central_differences
     got_value, gradient, out = value_and_gradient(
         z, seeds, stream, **static, mode=mode, adjoint_precision=bits
     )
-    assert float(got_value) == pytest.approx(float(value(z)), rel=1e-12)
+    assert float(got_value) == pytest.approx(expected_value, rel=1e-12)
     assert not bool(np.any(out["diverged"]))
     # a 32-bit reverse pass rounds the cotangents to about 1e-7 at each stage
     rtol = 1e-5 if bits == 64 else 1e-4

@@ -2,6 +2,7 @@
 tuned.yaml is a scenario that quadjax run and quadjax sweep accept."""
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -38,6 +39,9 @@ cmaes: {population: 4}
 steps: 12
 checkpoint_every: 2
 """
+
+# One test worker runs this module, so that the tuning run below is made once.
+pytestmark = pytest.mark.xdist_group("tune")
 
 
 @pytest.fixture(scope="module")
@@ -125,8 +129,11 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tuned, tmp_path):
         "--out",
         str(out),
     ]
-    # The resumed process finds the killed one's compiled programs in the shared cache.
-    env = {**os.environ, "QUADJAX_CPU_DEVICES": "1", "QUADJAX_CACHE_DIR": str(tmp_path / "cache")}
+    # Both processes share a copy of the session's compilation cache, which holds the programs
+    # of the fixture's run: a process killed while writing a cache entry damages only the copy.
+    cache = tmp_path / "cache"
+    shutil.copytree(os.environ["QUADJAX_CACHE_DIR"], cache)
+    env = {**os.environ, "QUADJAX_CPU_DEVICES": "1", "QUADJAX_CACHE_DIR": str(cache)}
     proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     checkpoint = out / "checkpoints" / "adam.pkl"
     deadline = time.monotonic() + 300
