@@ -216,6 +216,8 @@ def test_divergence_reasons_are_one_table():
 # shared by the four tests below, which run on one test worker: the paper's loop over 1 s, the
 # gradient of its position cost with respect to (observer.theta, controller.k_xi).
 GRADIENT_TEST = ("sim.t_final=1.0", "metrics.transient=0.5")
+GRADIENT_SCENARIO = config(*GRADIENT_TEST)
+GRADIENT_PARAMS = GRADIENT_SCENARIO.params()
 GRADIENT_AT = jnp.asarray([2.0, 10.0])
 GRADIENT_PROGRAMS = {  # SimSpec changes of each program
     "checkpointed": {},
@@ -224,10 +226,6 @@ GRADIENT_PROGRAMS = {  # SimSpec changes of each program
     "kept stage inputs, 32-bit": {"keep_stage_inputs": True, "adjoint_dtype": "float32"},
 }
 shares_gradients = pytest.mark.xdist_group("closed-loop-gradients")
-
-
-GRADIENT_SCENARIO = config(*GRADIENT_TEST)
-GRADIENT_PARAMS = GRADIENT_SCENARIO.params()
 
 
 def gradient_spec(program):

@@ -78,9 +78,10 @@ def problem():
 
 
 @pytest.fixture(scope="module")
-def central_differences(problem, h=1e-5):
+def central_differences(problem):
     """The objective's value at z and its central differences, one compiled program for both."""
     stream, static, z, seeds = problem
+    h = 1e-5
     value = jax.jit(lambda z_: objective(z_, seeds, stream, **static)[0])
     grads = []
     for i in range(z.shape[0]):
