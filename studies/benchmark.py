@@ -350,13 +350,16 @@ for _ in range(repeats):
 for name in names:
     out[name].update(gradient_s=best[name], solve_s=solve_s, ratio=best[name] / solve_s)
 if split:  # each reverse gradient as two programs: jax.vjp, then its pullback
-    from quadjax.tuning.objective import objective, reverse_spec
+    from quadjax.tuning.objective import COMPILER_OPTIONS, objective, reverse_spec
+    options = COMPILER_OPTIONS["value_and_gradient"].get(jax.default_backend())
     programs = {}
     for name in names:
         spec = reverse_spec(static["spec"], how(name)["adjoint_precision"])
         forward = jax.jit(lambda z_, s, st, spec=spec: jax.vjp(
-            lambda zz: objective(zz, s, st, static["gains"], spec, static["cost"])[0], z_))
-        pullback = jax.jit(lambda vjp_fn: vjp_fn(jnp.ones((), z.dtype))[0])
+            lambda zz: objective(zz, s, st, static["gains"], spec, static["cost"])[0], z_),
+            compiler_options=options)
+        pullback = jax.jit(lambda vjp_fn: vjp_fn(jnp.ones((), z.dtype))[0],
+                           compiler_options=options)
         timed(pullback, timed(forward, z, seeds, stream)[1][1])
         programs[name] = forward, pullback
     for name in names:
@@ -390,14 +393,14 @@ def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
     """The gradient of the tuning objective (configs/tune_paper.yaml's free gains and cost)
     through the solve, each figure from a fresh process:
 
-    - reverse mode (``jax.grad``, the default) with its reverse pass in 64 bits (the default)
-      and in 32, and forward mode (``jax.jacfwd``) over ``batch`` ten-second trajectories: time
+    - reverse mode (``jax.grad``, the default) with its reverse pass in 32 bits (the default)
+      and in 64, and forward mode (``jax.jacfwd``) over ``batch`` ten-second trajectories: time
       against the forward solve of the same trajectories, first call with an empty compilation
       cache and with a filled one, peak memory, and how far the gradients differ;
     - where the reverse gradient's time goes: ``jax.vjp``'s forward pass and its pullback,
       timed as two programs, for each precision;
     - the spread of the gradient over ``minibatches`` minibatches of 64 seeds;
-    - its norm against the horizon (64 seeds)."""
+    - its norm against the horizon (64 seeds, the default precision)."""
     result = {"batch": batch}
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, QUADJAX_CACHE_DIR=str(Path(tmp) / "cache"))
@@ -477,7 +480,8 @@ def tuning_gradient(batch=256, horizons=(2.5, 5.0, 10.0, 15.0), minibatches=8):
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, QUADJAX_CACHE_DIR=str(Path(tmp) / "cache"))
         for horizon in horizons:
-            r = _gradient_process("reverse64", 64, horizon, env, repeats=1)["reverse64"]
+            name = f"reverse{DEFAULT_ADJOINT_PRECISION}"
+            r = _gradient_process(name, 64, horizon, env, repeats=1)[name]
             norm = float(np.linalg.norm(r["gradient"]))
             rows.append({"horizon_s": horizon, "cost": r["value"], "gradient_norm": norm,
                          "gradient": r["gradient"]})  # fmt: skip
@@ -642,7 +646,7 @@ def markdown(report) -> str:
             if g.get("passes32"):
                 p32 = g["passes32"]
                 text += (f"; with the 32-bit pass, {p32['forward_pass_s']:.2f} s (stages "
-                         f"unrolled, every stage's input kept) and {p32['pullback_s']:.2f} s "
+                         f"looped, every stage's input kept) and {p32['pullback_s']:.2f} s "
                          f"(the stages transposed from them), {p32['pullback_ratio']:.1f}x")  # fmt: skip
             lines += [text + " (docs/performance.md).", ""]
         mb = g["minibatch"]

@@ -30,9 +30,12 @@ def source_digest() -> str:
     return digest.hexdigest()
 
 
-def kept_module(build: Callable[[], Callable], example_args: tuple, identity) -> Callable:
+def kept_module(
+    build: Callable[[], Callable], example_args: tuple, identity, compiler_options=None
+) -> Callable:
     """``build()``, a function of arguments shaped like ``example_args``, as a ``jax.export``
-    module over their flat list of arrays: ``program(*jax.tree.leaves(args))``.
+    module over their flat list of arrays: ``program(*jax.tree.leaves(args))``, compiled with
+    XLA's ``compiler_options`` (a dict; None: XLA's defaults).
 
     When JAX's persistent compilation cache is on (the CLI turns it on), the serialized module is
     kept beside it, keyed by ``identity`` (what the function depends on beyond its inputs'
@@ -67,13 +70,18 @@ def kept_module(build: Callable[[], Callable], example_args: tuple, identity) ->
             except (OSError, ImportError):
                 pass  # an unwritable cache only costs time
     if exported.nr_devices == 1:
-        return jax.jit(exported.call)
+        return jax.jit(exported.call, compiler_options=compiler_options)
     # A module that spans several devices (shard_map inside) is called on as many.
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     mesh = Mesh(np.asarray(jax.local_devices()[: exported.nr_devices]), ("devices",))
     replicated = NamedSharding(mesh, PartitionSpec())
-    return jax.jit(exported.call, in_shardings=replicated, out_shardings=replicated)
+    return jax.jit(
+        exported.call,
+        in_shardings=replicated,
+        out_shardings=replicated,
+        compiler_options=compiler_options,
+    )
 
 
 def exported_kernel(study: Study, example_args: tuple, variant: int = 0) -> Callable:

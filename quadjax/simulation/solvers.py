@@ -8,9 +8,11 @@ vector field that machinery, with ``diffeqsolve``'s per-step bookkeeping, took a
 run time. :func:`fixed_step_solve` calls the solver's ``step`` in a loop. Adaptive steps use diffrax's
 solvers and ``diffeqsolve`` unchanged.
 
-The tuning's reverse-mode gradient runs the stages in a loop instead (:func:`stage_loop_solve`):
-one copy of the vector field rather than one per stage, which the reverse pass would multiply
-again, so that it compiles in half the time at the same speed (docs/performance.md).
+The tuning's reverse-mode gradient runs the stages in a loop instead (:func:`stage_loop_solve`,
+and :func:`solve_keeping_stage_inputs` with its hand-written reverse pass
+:func:`stage_pullback`): one copy of the vector field rather than one per stage, which the
+reverse pass would multiply again, so that it compiles in half the time at the same speed
+(docs/performance.md).
 """
 
 from __future__ import annotations
@@ -161,17 +163,10 @@ def _stage_schedule(tableau: Tableau, t1, n_steps: int, dtype):
     return h, (tuple(coefficients), first, last, step_start)
 
 
-def stage_loop_solve(tableau: Tableau, field, y0, args, t1, n_steps: int):
-    """What :func:`fixed_step_solve` computes with :class:`UnrolledERK` of a chain ``tableau``
-    (:attr:`Tableau.chain`), the ``n_steps`` x stages evaluations of ``field`` run as one
-    ``lax.scan``: the same arithmetic in the same order, to rounding (the time of a stage is
-    $t_0 + c_i h$ with $h$ = ``t1 / n_steps``).
-
-    Each stage is checkpointed, so that reverse mode recomputes one stage's intermediates just
-    before it transposes them and keeps only the carries (y at the step's start, the last
-    stage, the weighted sum of the stages).
-    """
-    h, schedule = _stage_schedule(tableau, t1, n_steps, jax.tree.leaves(y0)[0].dtype)
+def _chain_stage(field, args, h):
+    """One stage of a chain tableau as the body of a ``lax.scan`` over :func:`_stage_schedule`:
+    it carries y at its step's start, the previous stage and the weighted sum of the step's
+    stages so far, and outputs the state it evaluated ``field`` at."""
 
     def stage(carry, inputs):
         y_step, k_previous, weighted = carry
@@ -184,36 +179,44 @@ def stage_loop_solve(tableau: Tableau, field, y0, args, t1, n_steps: int):
         y_next = jax.tree.map(
             lambda y, total: jnp.where(is_last, y + h * total, y), y_step, weighted
         )
-        return (y_next, k, weighted), None
+        return (y_next, k, weighted), y_in
 
-    stage = jax.checkpoint(stage, prevent_cse=False)
+    return stage
+
+
+def stage_loop_solve(tableau: Tableau, field, y0, args, t1, n_steps: int):
+    """What :func:`fixed_step_solve` computes with :class:`UnrolledERK` of a chain ``tableau``
+    (:attr:`Tableau.chain`), the ``n_steps`` x stages evaluations of ``field`` run as one
+    ``lax.scan``: the same arithmetic in the same order, to rounding (the time of a stage is
+    $t_0 + c_i h$ with $h$ = ``t1 / n_steps``).
+
+    Each stage is checkpointed, so that reverse mode recomputes one stage's intermediates just
+    before it transposes them and keeps only the carries (y at the step's start, the last
+    stage, the weighted sum of the stages).
+    """
+    h, schedule = _stage_schedule(tableau, t1, n_steps, jax.tree.leaves(y0)[0].dtype)
+    chain_stage = _chain_stage(field, args, h)
+
+    @functools.partial(jax.checkpoint, prevent_cse=False)
+    def stage(carry, inputs):
+        return chain_stage(carry, inputs)[0], None
+
     zeros = jax.tree.map(jnp.zeros_like, y0)
     (y, _, _), _ = jax.lax.scan(stage, (y0, zeros, zeros), schedule)
     return y
 
 
 def solve_keeping_stage_inputs(tableau: Tableau, field, y0, args, t1, n_steps: int):
-    """``(y(t1), stage_inputs)``: ``n_steps`` steps of a chain ``tableau`` (:attr:`Tableau.chain`)
-    with their stages written out, the arithmetic of :class:`UnrolledERK`, and the state each
+    """``(y(t1), stage_inputs)``: what :func:`stage_loop_solve` computes, and the state each
     stage evaluated ``field`` at, stacked along a leading axis (steps x stages, in order), for
-    :func:`stage_pullback`. The time of a stage is $t_0 + c_i h$ with $h$ = ``t1 / n_steps``."""
-    c, a = _chain_coefficients(tableau)
-    h = t1 / n_steps
-
-    def step(y, t_step):
-        inputs, stages = [y], [field(t_step, y, args)]
-        for c_i, a_i in zip(c[1:], a[1:]):
-            inputs.append(jax.tree.map(lambda y_, k, a_i=a_i: y_ + h * (a_i * k), y, stages[-1]))
-            stages.append(field(t_step + c_i * h, inputs[-1], args))
-
-        def combine(y_, *ks):
-            return y_ + h * functools.reduce(operator.add, [b * k for b, k in zip(tableau.b, ks)])
-
-        return jax.tree.map(combine, y, *stages), jax.tree.map(lambda *x: jnp.stack(x), *inputs)
-
-    dtype = jax.tree.leaves(y0)[0].dtype
-    y, stage_inputs = jax.lax.scan(step, y0, jnp.arange(n_steps, dtype=dtype) * h)
-    return y, jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), stage_inputs)
+    :func:`stage_pullback`. The stages run in one ``lax.scan``, as there: with one copy of
+    ``field`` rather than one per stage, the tuning's 32-bit gradient compiles in 4 s less."""
+    h, schedule = _stage_schedule(tableau, t1, n_steps, jax.tree.leaves(y0)[0].dtype)
+    zeros = jax.tree.map(jnp.zeros_like, y0)
+    (y, _, _), stage_inputs = jax.lax.scan(
+        _chain_stage(field, args, h), (y0, zeros, zeros), schedule
+    )
+    return y, stage_inputs
 
 
 def stage_pullback(tableau: Tableau, field, stage_inputs, args, t1, n_steps: int, cotangent):

@@ -167,7 +167,7 @@ class TuneConfig(_Strict):
     baseline: Method | None = None  # raced on the same budget of training trajectories
     optimizer: Optimizer = Optimizer()
     gradient: Literal["forward", "reverse"] = "reverse"
-    adjoint_precision: Literal[32, 64] = 64  # bits of reverse mode's reverse pass (.objective)
+    adjoint_precision: Literal[32, 64] = 32  # bits of reverse mode's reverse pass (.objective)
     smoothing: Smoothing = Smoothing()
     cmaes: CMAES = CMAES()
     steps: Annotated[int, Field(ge=0)] = 200  # optimiser steps (adam)

@@ -16,17 +16,18 @@ $\alpha$ (the mean of the $\lceil \alpha n\rceil$ largest costs) or its $q$-quan
 
 The gradient is taken through the fixed-step solve in reverse mode (``jax.grad``, the
 default) or forward mode (``jax.jacfwd``: one tangent per free gain, pushed along with the
-solve). With ``adjoint_precision: 64`` (the default) reverse mode differentiates through the
-checkpointed loop over sample periods, its Runge-Kutta stages in a loop
-(``SimSpec.stage_loop``): the same arithmetic as the unrolled stages, in a program that compiles
-in half the time at the same speed; forward mode keeps them unrolled, which is faster there.
-With ``adjoint_precision: 32`` the forward pass keeps every stage's input in 32 bits and the
-reverse pass transposes the stages from them in 32 bits
+solve). With ``adjoint_precision: 32`` (the default) the forward pass keeps every stage's input
+in 32 bits and the reverse pass transposes the stages from them in 32 bits
 (:func:`quadjax.simulation.closed_loop.period_keeping_stage_inputs`): nothing is recomputed
 from a period's start, the value and the trajectory stay 64-bit, and the gradient differs from
-the 64-bit one by a few 1e-6 of a component, far below its spread over minibatches; it is about
-a third faster, for twice the memory (docs/performance.md). Where the steps are adaptive or the
-tableau not a chain, reverse mode checkpoints each period in 64 bits.
+the 64-bit one by a few 1e-6 of a component, far below its spread over minibatches. With
+``adjoint_precision: 64`` reverse mode differentiates through the checkpointed loop over sample
+periods, its Runge-Kutta stages in a loop (``SimSpec.stage_loop``): the same arithmetic as the
+unrolled stages, in a program that compiles in half the time at the same speed; it takes about
+1.5x as long as the 32-bit pass, for half the memory (docs/performance.md). Forward mode keeps the stages unrolled,
+which is faster there. Where the steps are adaptive or the tableau not a chain, reverse mode
+checkpoints each period in 64 bits. The gradient's programs compile with
+:data:`COMPILER_OPTIONS`.
 
 When the configured switching law is ``sign`` or ``sat``, the gradient is taken through
 ``tanh(k0 sigma)`` instead, with ``k0`` capped at ``smoothing.k0_max`` (the derivative of
@@ -213,19 +214,31 @@ def evaluate(z_rows, seed_index, stream: Stream, *, gains, spec, cost):
     return trajectory_cost(out, cost, spec.t_final), out
 
 
+# XLA options of a kept program, by the name of its function and by platform. On a CPU, XLA's
+# fusion emitters (its default) compiled the 32-bit reverse-mode gradient in 20 s and ran it in
+# 3.4 s; its loop emitters in 14 s and 2.7 s (docs/performance.md). The solve that evaluates
+# gains keeps XLA's defaults, and with them the results of the studies.
+COMPILER_OPTIONS = {"value_and_gradient": {"cpu": {"xla_cpu_use_fusion_emitters": False}}}
+
+
 def kept(fn: Callable, **static) -> Callable:
     """``fn`` (:func:`value_and_gradient` or :func:`evaluate`) with its static arguments bound,
     compiled once per shape of its inputs as a kept ``jax.export`` module
-    (:func:`quadjax.engine.compile.kept_module`): with the compilation cache on, a second run
-    skips tracing, which for the reverse-mode gradient is most of its start-up."""
+    (:func:`quadjax.engine.compile.kept_module`) with its :data:`COMPILER_OPTIONS`: with the
+    compilation cache on, a second run skips tracing, which for the reverse-mode gradient is
+    most of its start-up."""
     identity = (fn.__name__, *sorted((name, repr(value)) for name, value in static.items()))
+    options = COMPILER_OPTIONS.get(fn.__name__, {})
 
     def call(*args):
         leaves, treedef = jax.tree.flatten(args)
         shapes = tuple((np.shape(leaf), np.dtype(leaf.dtype)) for leaf in leaves)
         key = (identity, sub_batch_size(), str(treedef), shapes)
         if key not in _PROGRAMS:
-            _PROGRAMS[key] = kept_module(lambda: functools.partial(fn, **static), args, key[:2])
+            platform = jax.local_devices()[0].platform
+            _PROGRAMS[key] = kept_module(
+                lambda: functools.partial(fn, **static), args, key[:2], options.get(platform)
+            )
         return _PROGRAMS[key](*leaves)
 
     return call

@@ -186,6 +186,7 @@ optimizer:
   end_factor: 0.1
   options: {}
 gradient: reverse
+adjoint_precision: 32
 smoothing:
   k0_max: 20.0
 cmaes:

@@ -36,7 +36,7 @@ disturbance:
   gust_length_scale: 20.0
   gust_airspeed: 5.0
 observer:
-  theta: 2.153182897817768
+  theta: 2.153188380953951
   S0: 1.0
   ekf_accel_noise: 0.3
   ekf_angular_accel_noise: 0.03
@@ -45,14 +45,14 @@ observer:
   kind: riccati
 controller:
   poles_xi:
-  - -2.801460034120309
-  - -2.801460034120309
-  - -2.801460034120309
-  pole_psi: -7.826901281086817
+  - -2.8014588913145566
+  - -2.8014588913145566
+  - -2.8014588913145566
+  pole_psi: -7.82690110848651
   lambda_xi: null
   lambda_psi: null
-  k_xi: 99.23161463584985
-  k_psi: 98.02239454175681
+  k_xi: 99.23161460119599
+  k_psi: 98.02239187606212
   k0: 10.0
   k2_xi: 10.0
   k2_psi: 10.0

@@ -13,6 +13,7 @@ from quadjax.tuning.objective import (
     aggregate,
     evaluate,
     gradient_spec,
+    kept,
     objective,
     seed_block,
     trajectory_cost,
@@ -94,11 +95,11 @@ def central_differences(problem):
 @pytest.mark.xdist_group("objective-differences")  # one worker computes the differences once
 @pytest.mark.parametrize("mode, bits", [("forward", 64), ("reverse", 64), ("reverse", 32)])
 def test_the_gradient_matches_central_differences(problem, central_differences, mode, bits):
+    """The program `quadjax tune` runs: kept, with its XLA options."""
     stream, static, z, seeds = problem
     expected_value, expected = central_differences
-    got_value, gradient, out = value_and_gradient(
-        z, seeds, stream, **static, mode=mode, adjoint_precision=bits
-    )
+    gradient_program = kept(value_and_gradient, **static, mode=mode, adjoint_precision=bits)
+    got_value, gradient, out = gradient_program(z, seeds, stream)
     assert float(got_value) == pytest.approx(expected_value, rel=1e-12)
     assert not bool(np.any(out["diverged"]))
     # a 32-bit reverse pass rounds the cotangents to about 1e-7 at each stage
