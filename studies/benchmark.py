@@ -350,8 +350,8 @@ for _ in range(repeats):
 for name in names:
     out[name].update(gradient_s=best[name], solve_s=solve_s, ratio=best[name] / solve_s)
 if split:  # each reverse gradient as two programs: jax.vjp, then its pullback
-    from quadjax.tuning.objective import COMPILER_OPTIONS, objective, reverse_spec
-    options = COMPILER_OPTIONS["value_and_gradient"].get(jax.default_backend())
+    from quadjax.tuning.objective import compiler_options, objective, reverse_spec
+    options = compiler_options(value_and_gradient)
     programs = {}
     for name in names:
         spec = reverse_spec(static["spec"], how(name)["adjoint_precision"])

@@ -24,9 +24,9 @@ the 64-bit one by a few 1e-6 of a component, far below its spread over minibatch
 ``adjoint_precision: 64`` reverse mode differentiates through the checkpointed loop over sample
 periods, its Runge-Kutta stages in a loop (``SimSpec.stage_loop``): the same arithmetic as the
 unrolled stages, in a program that compiles in half the time at the same speed; it takes about
-1.5x as long as the 32-bit pass, for half the memory (docs/performance.md). Forward mode keeps the stages unrolled,
-which is faster there. Where the steps are adaptive or the tableau not a chain, reverse mode
-checkpoints each period in 64 bits. The gradient's programs compile with
+1.5x as long as the 32-bit pass, for half the memory (docs/performance.md). Forward mode keeps
+the stages unrolled, which is faster there. Where the steps are adaptive or the tableau not a
+chain, reverse mode checkpoints each period in 64 bits. The gradient's programs compile with
 :data:`COMPILER_OPTIONS`.
 
 When the configured switching law is ``sign`` or ``sat``, the gradient is taken through
@@ -221,6 +221,11 @@ def evaluate(z_rows, seed_index, stream: Stream, *, gains, spec, cost):
 COMPILER_OPTIONS = {"value_and_gradient": {"cpu": {"xla_cpu_use_fusion_emitters": False}}}
 
 
+def compiler_options(fn: Callable) -> dict | None:
+    """The :data:`COMPILER_OPTIONS` of ``fn`` on the local devices' platform (None: XLA's)."""
+    return COMPILER_OPTIONS.get(fn.__name__, {}).get(jax.local_devices()[0].platform)
+
+
 def kept(fn: Callable, **static) -> Callable:
     """``fn`` (:func:`value_and_gradient` or :func:`evaluate`) with its static arguments bound,
     compiled once per shape of its inputs as a kept ``jax.export`` module
@@ -228,16 +233,14 @@ def kept(fn: Callable, **static) -> Callable:
     compilation cache on, a second run skips tracing, which for the reverse-mode gradient is
     most of its start-up."""
     identity = (fn.__name__, *sorted((name, repr(value)) for name, value in static.items()))
-    options = COMPILER_OPTIONS.get(fn.__name__, {})
 
     def call(*args):
         leaves, treedef = jax.tree.flatten(args)
         shapes = tuple((np.shape(leaf), np.dtype(leaf.dtype)) for leaf in leaves)
         key = (identity, sub_batch_size(), str(treedef), shapes)
         if key not in _PROGRAMS:
-            platform = jax.local_devices()[0].platform
             _PROGRAMS[key] = kept_module(
-                lambda: functools.partial(fn, **static), args, key[:2], options.get(platform)
+                lambda: functools.partial(fn, **static), args, key[:2], compiler_options(fn)
             )
         return _PROGRAMS[key](*leaves)
 
