@@ -19,14 +19,14 @@ from importlib import metadata as _metadata
 # Public names and the modules that define them, imported on first use (PEP 562) so that
 # ``import quadjax`` stays cheap: the command line starts faster, and nothing runs on import.
 _EXPORTS = {
-    "ClosedLoopParams": "simulation.closed_loop",
+    "ClosedLoopParams": "simulation.spec",
     "ConfigError": "config.files",
     "ConfigureError": "runtime",
     "DIVERGENCE_REASONS": "simulation.divergence",
     "ResultsError": "api",
     "Scenario": "config.scenario",
-    "SimSpec": "simulation.closed_loop",
-    "SimulationResult": "simulation.closed_loop",
+    "SimSpec": "simulation.spec",
+    "SimulationResult": "simulation.loop",
     "Study": "config.study",
     "SuccessCriterion": "analysis.success",
     "configure": "runtime",
@@ -37,8 +37,8 @@ _EXPORTS = {
     "plot_paper_figures": "plotting.trajectories",
     "plot_trajectory_summary": "plotting.trajectories",
     "run": "api",
-    "simulate": "simulation.closed_loop",
-    "simulate_batch": "simulation.closed_loop",
+    "simulate": "simulation.loop",
+    "simulate_batch": "simulation.loop",
     "success": "analysis.success",
     "sweep": "api",
     "tune": "api",

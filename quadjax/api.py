@@ -25,8 +25,8 @@ from .engine.kernel import FLAG_VARIABLES
 from .engine.runner import run_sweep
 from .engine.store import FORMAT_VERSION
 from .runtime import precision
-from .simulation.closed_loop import simulate_jit
 from .simulation.divergence import DIVERGENCE_REASONS
+from .simulation.loop import simulate_jit
 
 
 class ResultsError(Exception):
@@ -268,7 +268,8 @@ def theorem1_table(results: Path, ds: xr.Dataset, level: float = 0.9):
     """``RESULTS/theorem1.csv`` (computed, or reused for the same study hash) and a summary."""
     import pandas as pd
 
-    from .analysis.theorem1 import certified_table, evaluate_study
+    from .analysis.theorem1 import certified_table
+    from .engine.certificates import theorem1_quantities
 
     path = results / "theorem1.csv"
     marker = results / ".theorem1.hash"
@@ -277,8 +278,8 @@ def theorem1_table(results: Path, ds: xr.Dataset, level: float = 0.9):
         table = pd.read_csv(path)
     else:
         study = load_study(results / "study.yaml")
-        noisy = certified_table(study, evaluate_study(study, noise=True))
-        quiet = certified_table(study, evaluate_study(study, noise=False))
+        noisy = certified_table(study, theorem1_quantities(study, noise=True))
+        quiet = certified_table(study, theorem1_quantities(study, noise=False))
         table = noisy.copy()
         for column in ("gamma_theta", "G", "certified", "success_rate"):
             table[f"{column}_noise_free"] = quiet[column].values

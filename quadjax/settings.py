@@ -2,7 +2,7 @@
 
 Every numeric group of the model (:class:`~quadjax.model.plant.QuadrotorParams`,
 :class:`~quadjax.model.observer.ObserverGains`, ...) and the static settings of a simulation
-(:class:`~quadjax.simulation.closed_loop.SimSpec`) declare their fields with :func:`setting`.
+(:class:`~quadjax.simulation.spec.SimSpec`) declare their fields with :func:`setting`.
 The YAML schema (:mod:`quadjax.config.scenario`) is derived from these declarations, so a field
 added to a model group is a scenario key, with its default and bounds, without a second
 declaration.
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import equinox as eqx
 
@@ -70,28 +70,3 @@ def declared_settings(cls) -> dict[str, Setting]:
 def undeclared_fields(cls) -> list[str]:
     """Fields of ``cls`` without a :class:`Setting` (filled from other keys, or derived)."""
     return [field.name for field in dataclasses.fields(cls) if "setting" not in field.metadata]
-
-
-class Choice:
-    """A discrete choice of a scenario key, as a small class (a switching law, an observer, ...).
-
-    An abstract base sets ``registry``, the dict of its choices; each subclass that defines a
-    ``name`` is registered there under it, and so becomes a valid value of its scenario key.
-    """
-
-    name: ClassVar[str]
-    registry: ClassVar[dict]
-
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        if "name" in cls.__dict__:
-            cls.registry[cls.name] = cls
-
-    @classmethod
-    def named(cls, name: str):
-        """An instance of the choice registered as ``name``; ``ValueError`` lists the valid ones."""
-        try:
-            return cls.registry[name]()
-        except KeyError:
-            valid = ", ".join(cls.registry)
-            raise ValueError(f"unknown {cls.__name__} {name!r}; valid: {valid}") from None

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import quadjax
-from quadjax.simulation import closed_loop as cl
+from quadjax.simulation import loop as cl
 
 STATE_SCALES = np.array([3, 3, 3, 2, 2, 2, 0.6, 0.6, 3, 1.5, 1.5, 1.5])
 

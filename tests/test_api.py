@@ -13,6 +13,7 @@ import xarray as xr
 
 import quadjax
 from quadjax.analysis.success import SuccessCriterion
+from quadjax.model.controller import Tanh
 
 from .helpers import assert_equal_to_rounding
 
@@ -59,7 +60,7 @@ def swept(study_file, tmp_path_factory):
 
 def test_scenario_from_keywords_yaml_mapping_and_replace(tmp_path):
     paper = quadjax.Scenario()
-    assert paper.observer.theta == 2.0 and paper.spec().switching == "tanh"
+    assert paper.observer.theta == 2.0 and isinstance(paper.spec().controller.switching, Tanh)
     by_keywords = quadjax.Scenario(observer={"theta": 4.0}, seed=3)
     by_mapping = quadjax.Scenario.from_mapping({"observer.theta": 4.0, "seed": 3})
     path = tmp_path / "s.yaml"

@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 
-from quadjax.simulation import closed_loop as cl
+from quadjax.simulation import loop as cl
 from studies import baselines
 
 from .helpers import config

@@ -27,7 +27,8 @@ over its sensor samples up to the end (or up to its divergence):
 A grid point is *certified* when both conditions hold for every seed of it (its worst seed).
 
 Theorem 1 concerns the paper's observer (``observer.kind: riccati``) only: for any other the
-functions here raise :class:`NotApplicable`, whose message says so.
+functions here raise :class:`NotApplicable`, whose message says so. Its evaluation on every
+trajectory of a study is :func:`quadjax.engine.certificates.theorem1_quantities`.
 """
 
 from __future__ import annotations
@@ -48,15 +49,16 @@ class NotApplicable(ValueError):
 
 def _not_applicable(what: str) -> NotApplicable:
     return NotApplicable(
-        f"Theorem 1 concerns the paper's observer (observer.kind: {RiccatiObserver.name}), "
-        f"not {what}"
+        f"Theorem 1 concerns the paper's observer (observer.kind: riccati), not {what}"
     )
 
 
-def require_paper_observer(kind: str) -> None:
-    """Raise :class:`NotApplicable` unless ``kind`` (an ``observer.kind``) is the paper's."""
-    if kind != RiccatiObserver.name:
-        raise _not_applicable(f"observer.kind: {kind}")
+def require_paper_observer(observer) -> None:
+    """Raise :class:`NotApplicable` unless ``observer`` (a spec's observer) is the paper's."""
+    if not isinstance(observer, RiccatiObserver):
+        from ..config.choices import CHOICES
+
+        raise _not_applicable(f"observer.kind: {CHOICES['observer.kind'].name_of(observer)}")
 
 
 def phi_jacobian_norm(Z, u, model):
@@ -115,70 +117,6 @@ def certificate(records, params) -> dict:
         "e0": e0,
         "k1": k1,
     }
-
-
-def evaluate_study(study, noise: bool = True, batch: int = 64) -> dict[str, np.ndarray]:
-    """Theorem 1's quantities of every trajectory of a study, shaped (grid..., seed).
-
-    The trajectories are the study's own (same noise and initial-error draws); with
-    ``noise=False`` the same draws are simulated without sensor noise, as the proof assumes.
-    Also returns their ``success`` under the study's criterion (``success``), so that the
-    certificate can be compared with what happened.
-    """
-    import equinox as eqx
-
-    from ..engine.kernel import stacked_params
-    from ..engine.randomness import trajectory_setup
-    from ..simulation.closed_loop import simulate_batch
-    from .success import CRITERION_INPUTS
-
-    if study.n_variants > 1:
-        raise NotApplicable(
-            "Theorem 1 is evaluated on a study of one design; this one compares "
-            f"{study.n_variants} variants (run it on each design's own study)"
-        )
-    spec = study.scenarios[0].spec(save_trajectory=True)
-    require_paper_observer(spec.observer)
-    setup = trajectory_setup(study)
-    params = stacked_params(study)
-    if not noise:
-        params = eqx.tree_at(lambda p: p.noise_std, params, np.zeros_like(params.noise_std))
-    criterion = study.success_criterion()
-    n_seeds = study.config.n_seeds
-
-    @jax.jit
-    def run(p, bounds, seed_index):
-        p, keys = jax.vmap(setup)(p, bounds, seed_index)
-        result = simulate_batch(p, keys, spec)
-        quantities = jax.vmap(certificate)(result.trajectory, p)
-        outcomes = {name: result.metrics[name] for name in CRITERION_INPUTS}
-        return quantities, outcomes, p.noise_std
-
-    index = np.arange(study.n_trajectories)
-    pieces = []
-    for start in range(0, len(index), batch):
-        chunk = index[start : start + batch]
-        if len(chunk) < batch:  # one compiled shape: pad with the last trajectory
-            chunk = np.concatenate([chunk, np.full(batch - len(chunk), chunk[-1])])
-        point = chunk // n_seeds
-        pieces.append(
-            jax.device_get(
-                run(
-                    jax.tree.map(lambda leaf, point=point: leaf[point], params),
-                    study.error_bounds[point],
-                    (chunk % n_seeds).astype(np.int64),
-                )
-            )
-        )
-    quantities = {
-        k: np.concatenate([q[k] for q, _, _ in pieces])[: len(index)] for k in pieces[0][0]
-    }
-    outcomes = {k: np.concatenate([o[k] for _, o, _ in pieces])[: len(index)] for k in pieces[0][1]}
-    noise_std = np.concatenate([n for _, _, n in pieces])[: len(index)]
-    shape = (*study.shape, n_seeds)
-    out = {k: v.reshape(shape) for k, v in quantities.items()}
-    out["success"] = np.asarray(criterion.evaluate(outcomes, noise_std)).reshape(shape)
-    return out
 
 
 def certified_table(study, quantities: dict) -> "pandas.DataFrame":  # noqa: F821

@@ -31,11 +31,12 @@ from pydantic import (
 from ..analysis.success import SuccessCriterion
 from ..model.controller import ControllerGains, is_hurwitz_cubic, lambdas_from_poles
 from ..model.observer import ObserverGains
-from ..model.plant import AERODYNAMICS, Disturbance, QuadrotorParams
+from ..model.plant import Disturbance, QuadrotorParams
 from ..model.reference import ReferenceParams
 from ..settings import Setting, declared_settings
-from ..simulation.closed_loop import ClosedLoopParams, SimSpec
 from ..simulation.metrics import MetricSettings
+from ..simulation.spec import ClosedLoopParams, SimSpec
+from .choices import CHOICES, choice_class, spec_choices
 from .files import (
     ConfigError,
     InvalidKey,
@@ -68,10 +69,10 @@ DERIVED_FIELDS = {
                       "lambda_psi": "controller.pole_psi or lambda_psi"},
     ClosedLoopParams: {name: f"section {name}" for name in
                        ("plant", "model", "disturbance", "observer", "controller", "reference", "metrics")},
-    SimSpec: {"save_trajectory": "set by the caller",
-              "stage_loop": "set by the tuning's reverse-mode gradient",
-              "keep_stage_inputs": "set by the tuning's reverse-mode gradient",
-              "adjoint_dtype": "set by the tuning's reverse-mode gradient"},
+    SimSpec: {**{choice.field: f"{choice.key}, through quadjax.config.choices"
+                 for choice in CHOICES.values() if choice.field},
+              "save_trajectory": "set by the caller",
+              "adjoint": "set by the tuning's reverse-mode gradient"},
 }  # fmt: skip
 SURFACE_KEYS = ("poles_xi", "pole_psi", "lambda_xi", "lambda_psi")  # controller.*, YAML only
 
@@ -85,7 +86,8 @@ def section_settings(section: str) -> dict[str, tuple[type, str, Setting]]:
 
     ``model`` holds what the observer and controller believe: the :class:`QuadrotorParams` keys
     of ``plant`` but its :attr:`~QuadrotorParams.PLANT_ONLY` ones, and not its static choices
-    (``plant.actuators``, ``plant.aerodynamics``).
+    (``plant.actuators``, ``plant.aerodynamics``). A section's choice keys
+    (:data:`~quadjax.config.choices.CHOICES`) come after its declared settings.
     """
     owner = "plant" if section == "model" else section
     out = {}
@@ -95,6 +97,10 @@ def section_settings(section: str) -> dict[str, tuple[type, str, Setting]]:
                 continue
             if _section_of(group, name, declared) == owner:
                 out[declared.key or name] = (group, name, declared)
+    if section != "model":
+        for choice in CHOICES.values():
+            if choice.section == section:
+                out[choice.name] = (SimSpec, choice.field, choice.setting())
     return out
 
 
@@ -166,11 +172,9 @@ class _ControllerRules(_Section):
 class _SimRules(_Section):
     @model_validator(mode="after")
     def _tolerances(self):
-        from ..simulation.solvers import SOLVERS
-
         if (self.rtol is None) != (self.atol is None):
             raise InvalidKey("atol" if self.atol is None else "rtol", "give both rtol and atol")
-        if self.rtol is not None and SOLVERS[self.solver].adaptive is None:
+        if self.rtol is not None and choice_class("sim.solver", self.solver).adaptive is None:
             raise InvalidKey("solver", f"{self.solver} has no error estimate for rtol/atol")
         return self
 
@@ -232,14 +236,16 @@ class _ScenarioBase(_Section):
                 f"t_final = {self.sim.t_final} must be a whole number of sensor periods "
                 f"({period:g} s)",
             )
-        if self.plant.actuators == "lagged" and self.plant.motor_tau < self.sim.dt:
+        actuators = choice_class("plant.actuators", self.plant.actuators)
+        if actuators.has_rotor_states and self.plant.motor_tau < self.sim.dt:
             raise InvalidKey(
                 "plant.motor_tau",
                 f"motor_tau = {self.plant.motor_tau} must be at least sim.dt = {self.sim.dt} "
                 "(fixed steps are unstable on a faster motor)",
             )
+        aerodynamics = choice_class("plant.aerodynamics", self.plant.aerodynamics)
         if self.disturbance.gust_intensity > 0 and not (
-            AERODYNAMICS[self.plant.aerodynamics].feels_wind and self.plant.drag > 0
+            aerodynamics.feels_wind and self.plant.drag > 0
         ):
             raise InvalidKey(
                 "disturbance.gust_intensity",
@@ -406,12 +412,14 @@ class Scenario(_ScenarioFields):
         )
 
     def spec(self, save_trajectory: bool = False) -> SimSpec:
-        """The static settings of the solve (changing one recompiles)."""
+        """The static settings of the solve (changing one recompiles): the declared numbers,
+        and the choices as instances (:func:`quadjax.config.choices.spec_choices`)."""
         values = {
             name: self._section(declared.section)[declared.key or name]
             for name, declared in declared_settings(SimSpec).items()
         }
-        return SimSpec(**values, save_trajectory=save_trajectory)
+        names = {key: self._section(choice.section)[choice.name] for key, choice in CHOICES.items()}
+        return SimSpec(**values, **spec_choices(names), save_trajectory=save_trajectory)
 
 
 def valid_scenario_keys() -> list[str]:
@@ -422,11 +430,16 @@ def valid_scenario_keys() -> list[str]:
 
 
 def static_keys() -> set[str]:
-    """Scenario keys that change the compiled program (the fields of :class:`SimSpec`)."""
-    return {
-        f"{declared.section}.{declared.key or name}"
-        for name, declared in declared_settings(SimSpec).items()
-    } | {"seed"}
+    """Scenario keys that change the compiled program: the fields of :class:`SimSpec` (its
+    numbers and its choices)."""
+    return (
+        {
+            f"{declared.section}.{declared.key or name}"
+            for name, declared in declared_settings(SimSpec).items()
+        }
+        | set(CHOICES)
+        | {"seed"}
+    )
 
 
 def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> Scenario:

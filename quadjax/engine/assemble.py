@@ -15,7 +15,7 @@ import numpy as np
 from ..analysis.success import NOISE_VARIABLE
 from ..config.study import Study, resolved_yaml
 from ..runtime import precision
-from ..simulation.closed_loop import simulate_batch
+from ..simulation.loop import simulate_batch
 from ..simulation.metrics import METRIC_UNITS
 from . import store
 from .kernel import outcome_names, stacked_params

@@ -2,7 +2,7 @@
 
 A kept module is keyed by everything the kernel depends on, including a hash of every source
 file of quadjax, so that a warm start skips tracing and lowering and a code change never reuses
-a stale kernel.
+a stale kernel. Compiling it once per device is :func:`quadjax.engine.batching.compile_per_device`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ import numpy as np
 
 from ..config.study import Study
 from . import store
-from .kernel import make_kernel, outcome_names, sub_batch_size
+from .batching import sub_batch_size
+from .kernel import make_kernel, outcome_names
 
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
 
@@ -97,26 +98,3 @@ def exported_kernel(study: Study, example_args: tuple, variant: int = 0) -> Call
         sub_batch_size(),
     )
     return kept_module(lambda: make_kernel(study, variant=variant), example_args, identity)
-
-
-def compile_per_device(jitted: Callable, example_args: tuple, devices) -> list:
-    """``jitted`` compiled for each device, for arguments shaped like ``example_args``.
-
-    Tracing and lowering are shared; XLA compiles the copies in parallel threads. Every copy is
-    the same single-device program, so a trajectory's result does not depend on its device.
-    """
-    from concurrent.futures import ThreadPoolExecutor
-
-    from jax.sharding import SingleDeviceSharding
-
-    def lowered(device):
-        sharding = SingleDeviceSharding(device)
-        specs = jax.tree.map(
-            lambda leaf: jax.ShapeDtypeStruct(np.shape(leaf), leaf.dtype, sharding=sharding),
-            example_args,
-        )
-        return jitted.trace(*specs).lower()
-
-    lowerings = [lowered(device) for device in devices]
-    with ThreadPoolExecutor(len(lowerings)) as pool:
-        return list(pool.map(lambda lowering: lowering.compile(), lowerings))

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..config.study import Study
 from ..model.linalg import dot
-from ..simulation.closed_loop import ClosedLoopParams
+from ..simulation.spec import ClosedLoopParams
 
 
 def draw_trajectory(params: ClosedLoopParams, error_bounds, seed_index, study_key, weights,

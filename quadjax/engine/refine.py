@@ -75,7 +75,7 @@ def refine(study: Study, out: Path, runner, names: list[str], base: dict, noise_
     """Run (or resume) the refinement rounds; returns (trajectories computed now, rounds).
 
     ``base`` holds the base sweep's outcomes, each ``(n_points, n_seeds)``; ``runner`` evaluates
-    (point, seed) pairs (:class:`~quadjax.engine.runner._ChunkRunner`).
+    (point, seed) pairs (:class:`~quadjax.engine.evaluator.TrajectoryEvaluator`).
     """
     n_points, n_seeds = study.n_points, study.config.n_seeds
     n = np.full(n_points, n_seeds)

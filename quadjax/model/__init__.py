@@ -5,6 +5,8 @@ The model's functions take one trajectory's arrays, shaped as their annotations 
 of trajectories held in extra trailing axes of every argument: they index and stack along
 leading axes only and broadcast over the rest. The closed loop integrates whole batches this
 way, each model scalar a contiguous vector over the batch.
-"""
 
-from . import kalman  # noqa: F401  (registers the "ekf" observer with the others)
+Each discrete choice (observer, controller and its switching law, reference, actuators,
+aerodynamics) is a class; the one table of their scenario names is
+:data:`quadjax.config.choices.CHOICES`.
+"""

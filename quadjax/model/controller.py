@@ -14,7 +14,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..settings import Choice, setting
+from ..settings import setting
 from .linalg import dot, rows
 from .plant import Attitude, QuadrotorParams, thrust_direction, times_e3
 
@@ -66,17 +66,12 @@ def is_hurwitz_cubic(lambda_xi) -> bool:
     return l1 > 0 and l2 > 0 and l3 > 0 and l3 * l2 > l1
 
 
-SWITCHING_LAWS: dict[str, type] = {}  # name -> class, filled by subclassing
+class AbstractSwitching(eqx.Module):
+    r"""A switching law $\mathrm{sw}(\sigma)$ of eqs. (21)-(22), held by the controller.
 
-
-class AbstractSwitching(Choice, eqx.Module):
-    r"""A switching law $\mathrm{sw}(\sigma)$ of eqs. (21)-(22); ``controller.switching`` names it.
-
-    A subclass with a ``name`` is registered in :data:`SWITCHING_LAWS` and becomes a valid
-    value of ``controller.switching``.
+    ``controller.switching`` names one (:data:`quadjax.config.choices.CHOICES`). ``k0`` is a
+    traced gain, never part of the instance.
     """
-
-    registry = SWITCHING_LAWS
 
     @abc.abstractmethod
     def __call__(self, sigma, k0): ...
@@ -85,16 +80,12 @@ class AbstractSwitching(Choice, eqx.Module):
 class Sign(AbstractSwitching):
     r"""$\mathrm{sign}(\sigma)$: the discontinuous law of eqs. (21)-(22)."""
 
-    name = "sign"
-
     def __call__(self, sigma, k0):
         return jnp.sign(sigma)
 
 
 class Tanh(AbstractSwitching):
     r"""$\tanh(k_0\sigma)$, the smooth law the paper recommends against chattering."""
-
-    name = "tanh"
 
     def __call__(self, sigma, k0):
         return jnp.tanh(k0 * sigma)
@@ -103,15 +94,8 @@ class Tanh(AbstractSwitching):
 class Saturation(AbstractSwitching):
     r"""$\mathrm{sat}(k_0\sigma) = \min(1, \max(-1, k_0\sigma))$: boundary layer $1/k_0$."""
 
-    name = "sat"
-
     def __call__(self, sigma, k0):
         return jnp.clip(k0 * sigma, -1.0, 1.0)
-
-
-def switching_function(sigma, k0, kind: str):
-    r"""$\mathrm{sw}(\sigma)$ of the law named ``kind`` (a key of :data:`SWITCHING_LAWS`)."""
-    return AbstractSwitching.named(kind)(sigma, k0)
 
 
 def thrust_direction_partials(att: Attitude):
@@ -227,20 +211,18 @@ class SlidingLaw(eqx.Module):
     internal_dot: Float[Array, "4"] | None
 
 
-CONTROLLERS: dict[str, type] = {}  # name -> class, filled by subclassing
+class AbstractController(eqx.Module):
+    """A sliding-mode law on the paper's error coordinates, with its switching law.
 
-
-class AbstractController(Choice, eqx.Module):
-    """A sliding-mode law on the paper's error coordinates; ``controller.kind`` names it.
-
-    The shared part (the dynamic extension, $\\beta^{-1}$, the attitude inversion) is
-    :func:`sliding_mode_control`; a kind chooses the surfaces and the reaching law, and may
-    carry 4 states of its own (``has_internal_state``), integrated with the loop.
-    A subclass with a ``name`` is registered in :data:`CONTROLLERS`.
+    ``controller.kind`` names one (:data:`quadjax.config.choices.CHOICES`). The shared part (the
+    dynamic extension, $\\beta^{-1}$, the attitude inversion) is :func:`sliding_mode_control`;
+    a kind chooses the surfaces and the reaching law, and may carry 4 states of its own
+    (``has_internal_state``), integrated with the loop. The gains are traced arguments
+    (:class:`ControllerGains`), never part of the instance.
     """
 
-    registry = CONTROLLERS
-    has_internal_state: ClassVar[bool] = False
+    switching: eqx.AbstractVar[AbstractSwitching]
+    has_internal_state: eqx.AbstractClassVar[bool]
 
     def initial_internal_state(self, eps_xi, eps_psi, gains: ControllerGains):
         """The law's own states at t = 0 given the initial tracking errors (zeros), or None."""
@@ -250,7 +232,7 @@ class AbstractController(Choice, eqx.Module):
 
     @abc.abstractmethod
     def law(
-        self, eps_xi, eps_psi, internal, gains: ControllerGains, switching: str, output_error=None
+        self, eps_xi, eps_psi, internal, gains: ControllerGains, output_error=None
     ) -> SlidingLaw:
         """The surfaces, the terms of $\\dot\\sigma$ that the control cancels, and the states'
         derivative. ``output_error`` is the tracked output's error (x, y, z, psi) when known
@@ -260,12 +242,13 @@ class AbstractController(Choice, eqx.Module):
 class DynamicSlidingMode(AbstractController):
     r"""The paper's dynamic SMC: $\dot\sigma = -k\,\mathrm{sw}(\sigma)$ on the surfaces (13)-(14)."""
 
-    name = "smc"
+    switching: AbstractSwitching
+    has_internal_state: ClassVar[bool] = False
 
-    def law(self, eps_xi, eps_psi, internal, gains, switching, output_error=None):
+    def law(self, eps_xi, eps_psi, internal, gains, output_error=None):
         sigma = sliding_surfaces(eps_xi, eps_psi, gains)
         eps_xi, eps_psi = rows(eps_xi), rows(eps_psi)
-        sw = rows(switching_function(sigma, gains.k0, switching))
+        sw = rows(self.switching(sigma, gains.k0))
         l1, l2, l3 = rows(gains.lambda_xi)
         return SlidingLaw(
             sigma=sigma,
@@ -293,13 +276,13 @@ class SuperTwisting(AbstractController):
     with $k_1 = k_\xi, k_2 = k_{2,\xi}$ (position) and $k_\psi, k_{2,\psi}$ (yaw); its states
     are $v = (v_x, v_y, v_z, v_\psi)$, $v(0) = 0$."""
 
-    name = "super_twisting"
-    has_internal_state = True
+    switching: AbstractSwitching
+    has_internal_state: ClassVar[bool] = True
 
-    def law(self, eps_xi, eps_psi, internal, gains, switching, output_error=None):
+    def law(self, eps_xi, eps_psi, internal, gains, output_error=None):
         sigma = sliding_surfaces(eps_xi, eps_psi, gains)
         eps_xi, eps_psi = rows(eps_xi), rows(eps_psi)
-        sw = switching_function(sigma, gains.k0, switching)
+        sw = self.switching(sigma, gains.k0)
         k1 = jnp.stack([gains.k_xi, gains.k_xi, gains.k_xi, gains.k_psi])
         k2 = jnp.stack([gains.k2_xi, gains.k2_xi, gains.k2_xi, gains.k2_psi])
         reaching, v_dot = super_twisting_reaching(sigma, internal, k1, k2, sw)
@@ -349,8 +332,8 @@ class IntegralSlidingMode(AbstractController):
     measurement's integral drives the true position to the reference.
     """
 
-    name = "integral"
-    has_internal_state = True
+    switching: AbstractSwitching
+    has_internal_state: ClassVar[bool] = True
 
     def initial_internal_state(self, eps_xi, eps_psi, gains):
         r"""$\int\varepsilon(0)$ such that $\sigma(0) = 0$ (Utkin's integral sliding mode): the
@@ -364,7 +347,7 @@ class IntegralSlidingMode(AbstractController):
         rest_psi = eps_psi[1] + d[1] * eps_psi[0]
         return jnp.concatenate([-rest_xi / c[0], (-rest_psi / d[0])[None]])
 
-    def law(self, eps_xi, eps_psi, internal, gains, switching, output_error=None):
+    def law(self, eps_xi, eps_psi, internal, gains, output_error=None):
         eps_xi, eps_psi, internal = rows(eps_xi), rows(eps_psi), rows(internal)
         c, d = integral_surface_coefficients(
             gains.lambda_xi, gains.lambda_psi, gains.pole_integral_xi, gains.pole_integral_psi
@@ -375,7 +358,7 @@ class IntegralSlidingMode(AbstractController):
         )
         sigma_psi = eps_psi[1] + d[1] * eps_psi[0] + d[0] * internal[3]
         sigma = jnp.concatenate([sigma_xi, sigma_psi[None]])
-        sw = rows(switching_function(sigma, gains.k0, switching))
+        sw = rows(self.switching(sigma, gains.k0))
         return SlidingLaw(
             sigma=sigma,
             position_terms=(
@@ -397,8 +380,7 @@ def sliding_mode_control(
     psi_ref: Float[Array, "3"],
     gains: ControllerGains,
     model: QuadrotorParams,
-    switching: str,
-    kind: str = "smc",
+    controller: AbstractController,
     internal: Float[Array, "4"] | None = None,
     output_error: Float[Array, "4"] | None = None,
 ) -> ControlOutput:
@@ -411,9 +393,9 @@ def sliding_mode_control(
     $u_4 = (\ddot\psi_d - \lambda_4\dot\varepsilon_\psi - k_\psi\,\mathrm{sw}(\sigma_\psi)
       - a_3\dot\theta\dot\phi)/b_3$; the printed law uses $\xi$'s derivatives where the errors'
     belong. With true states and model = plant this gives $\dot\sigma = -k\,\mathrm{sw}(\sigma)$.
-    Other kinds (:data:`CONTROLLERS`) replace the bracket's surface and reaching terms by their
-    own (:class:`SlidingLaw`); ``internal`` holds their states and ``output_error`` is the
-    error of the tracked outputs $(x, y, z, \psi)$, which the integral surfaces integrate.
+    ``controller`` gives the bracket's surface and reaching terms (:class:`SlidingLaw`; the paper's
+    are :class:`DynamicSlidingMode`'s); ``internal`` holds its states and ``output_error`` is
+    the error of the tracked outputs $(x, y, z, \psi)$, which the integral surfaces integrate.
 
     ``thrust`` is the controller state $(u_1, \dot u_1)$; ``X`` the state it acts on (the
     estimate under output feedback) and ``att`` the sines and cosines of its angles.
@@ -421,18 +403,16 @@ def sliding_mode_control(
     X, xi_ref, psi_ref = rows(X), rows(xi_ref), rows(psi_ref)
     u1, u1_dot = rows(thrust)
     eps_xi, eps_psi = tracking_errors(X, att, u1, u1_dot, xi_ref, psi_ref, model)
-    law = AbstractController.named(kind).law(
-        eps_xi, eps_psi, internal, gains, switching, output_error
-    )
+    terms = controller.law(eps_xi, eps_psi, internal, gains, output_error)
     _, alpha1, alpha2 = snap_coefficients(X, att, u1, model)
     snap_command = xi_ref[4]
-    for term in law.position_terms:
+    for term in terms.position_terms:
         snap_command = snap_command - term
     u1_ddot, theta_ddot_c, phi_ddot_c = rows(
         solve_snap_equation(att, u1, snap_command - alpha1 * u1 - alpha2 * u1_dot, model)
     )
     psi_ddot_c = psi_ref[2]
-    for term in law.yaw_terms:
+    for term in terms.yaw_terms:
         psi_ddot_c = psi_ddot_c - term
     phi_dot, theta_dot, psi_dot = X[9:12]
     a1, a2, a3 = model.a_coeffs
@@ -445,4 +425,4 @@ def sliding_mode_control(
             (psi_ddot_c - a3 * theta_dot * phi_dot) / b3,
         ]
     )
-    return ControlOutput(u=u, u1_ddot=u1_ddot, sigma=law.sigma, internal_dot=law.internal_dot)
+    return ControlOutput(u=u, u1_ddot=u1_ddot, sigma=terms.sigma, internal_dot=terms.internal_dot)

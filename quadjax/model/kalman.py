@@ -122,8 +122,6 @@ class ExtendedKalmanFilter(AbstractObserver):
     angle (the controller divides by $\cos\hat\phi\cos\hat\theta$) or is not finite.
     """
 
-    name = "ekf"
-
     def initial_state(self, X_hat0, gains):
         return KalmanState(X_hat=X_hat0, P=initial_covariance(gains, X_hat0))
 

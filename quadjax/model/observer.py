@@ -1,10 +1,11 @@
 r"""The state observers of the closed loop (``observer.kind``) and the paper's, eqs. (7)-(8).
 
-- ``riccati``, :class:`RiccatiObserver`: the paper's high-gain observer (7) in canonical
+- :class:`RiccatiObserver` (``riccati``): the paper's high-gain observer (7) in canonical
   coordinates, its gain from the Riccati equation (8), integrated as $P = S^{-1}$;
-- ``high_gain``, :class:`HighGainObserver`: the same observer (7) with the classical constant
+- :class:`HighGainObserver` (``high_gain``): the same observer (7) with the classical constant
   gain that places the error poles at $-\Theta$, the steady state of (8);
-- ``ekf``: an extended Kalman-Bucy filter on the original model, in :mod:`quadjax.model.kalman`.
+- :class:`~quadjax.model.kalman.ExtendedKalmanFilter` (``ekf``): an extended Kalman-Bucy
+  filter on the original model.
 
 With $P = S^{-1}$ the differential Lyapunov equation (8)
 $\dot S = -\Theta S - A^T(u) S - S A(u) + C^T C$ is equivalent to the Riccati equation
@@ -26,7 +27,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..settings import Choice, setting
+from ..settings import setting
 from .coordinates import (
     LATERAL_BLOCKS,
     VERTICAL_BLOCKS,
@@ -184,18 +185,14 @@ def observer_vector_field(
     )
 
 
-OBSERVERS: dict[str, type] = {}  # name -> class, filled by subclassing
-
-
-class AbstractObserver(Choice, eqx.Module):
-    """A state observer of the closed loop; ``observer.kind`` names it.
+class AbstractObserver(eqx.Module):
+    """A state observer of the closed loop; ``observer.kind`` names one
+    (:data:`quadjax.config.choices.CHOICES`).
 
     Its state is any PyTree; the closed loop integrates it with the plant and reads the estimate
-    through :meth:`estimate`. A subclass with a ``name`` is registered in :data:`OBSERVERS` and
-    becomes a valid value of ``observer.kind``.
+    through :meth:`estimate`. Its numeric settings are traced (:class:`ObserverGains`). A new
+    observer is a final subclass plus its entry in the choice table; the loop never names it.
     """
-
-    registry = OBSERVERS
 
     @abc.abstractmethod
     def initial_state(self, X_hat0: Float[Array, "12"], gains: ObserverGains):
@@ -220,8 +217,6 @@ class RiccatiObserver(AbstractObserver):
     The estimate is $\hat X = \Phi^{-1}(\hat{\mathcal Z})$; it is out of domain where
     $\Phi^{-1}$ is undefined (erratum h).
     """
-
-    name = "riccati"
 
     def initial_state(self, X_hat0, gains):
         return initial_observer_state(to_canonical(X_hat0), gains)
@@ -253,8 +248,6 @@ class HighGainObserver(AbstractObserver):
     the thrust floor). At constant $u$ it is the steady state of the paper's gain (8). Its state
     is the estimate $\hat{\mathcal Z}$ alone; estimate and domain as :class:`RiccatiObserver`.
     """
-
-    name = "high_gain"
 
     def initial_state(self, X_hat0, gains):
         return HighGainState(Z_hat=to_canonical(X_hat0))

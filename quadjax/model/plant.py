@@ -6,10 +6,11 @@ State ordering used everywhere in quadjax (the paper's $X = [\xi, \dot\xi, \eta,
 
 Inputs $u = [T, \tau_\phi, \tau_\theta, \tau_\psi]$ (total thrust and airframe torques).
 
-The paper's vehicle receives the commanded $u$ at once and without limit (``plant.actuators:
-ideal``). The other :data:`ACTUATORS` pass it through the rotors: the rotor mixer, speed limits
-and, for ``lagged``, first-order motors. They and the linear drag (:data:`AERODYNAMICS`) are not
-in the paper's model, so the observer and controller do not know them.
+The paper's vehicle receives the commanded $u$ at once and without limit
+(:class:`IdealActuators`, ``plant.actuators: ideal``). The other actuators pass it through the
+rotors: the rotor mixer, speed limits and, for :class:`LaggedActuators`, first-order motors. They
+and the linear drag (:class:`LinearDrag`) are not in the paper's model, so the observer and
+controller do not know them.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..settings import Choice, setting
+from ..settings import setting
 from .linalg import dot, matrix_rows, rows
 
 STATE_NAMES = (
@@ -39,8 +40,9 @@ class QuadrotorParams(eqx.Module):
     The same type describes the true plant (``plant.*``) and the model the observer and
     controller believe in (``model.*``); they differ under model mismatch. The rotor limits and
     the motors' time constant act only through the actuator model ``plant.actuators`` selects
-    (:data:`ACTUATORS`; ``ideal`` uses none of them), the drag only through ``plant.aerodynamics``
-    (:data:`AERODYNAMICS`). The observer and controller know none of them: these
+    (:class:`AbstractActuators`; the ideal ones use none of them), the drag only through
+    ``plant.aerodynamics`` (:class:`AbstractAerodynamics`). The observer and controller know
+    none of them: these
     :attr:`PLANT_ONLY` fields are not ``model.*`` keys, the model's copies are the plant's.
     """
 
@@ -133,6 +135,12 @@ def attitude_of(X: Float[Array, "12"]) -> Attitude:
     """The :class:`Attitude` of a state (computing its sines and cosines)."""
     phi, theta = rows(X)[6:8]
     return Attitude(jnp.sin(phi), jnp.cos(phi), jnp.sin(theta), jnp.cos(theta))
+
+
+def measured_output(X) -> Float[Array, "4"]:
+    r"""The measured outputs $Y = (x, y, z, \psi)$ of a state, before noise."""
+    X = rows(X)
+    return jnp.stack([X[i] for i in OUTPUT_INDICES])
 
 
 def times_e3(value) -> Float[Array, "3"]:
@@ -303,20 +311,16 @@ def motor_lag(omega_cmd: Float[Array, "4"], omega: Float[Array, "4"], plant: Qua
     return (omega_cmd - omega) / plant.motor_tau
 
 
-ACTUATORS: dict[str, type] = {}  # name -> class, filled by subclassing
+class AbstractActuators(eqx.Module):
+    """How the controller's commanded $u$ reaches the rigid body; ``plant.actuators`` names one
+    (:data:`quadjax.config.choices.CHOICES`).
 
-
-class AbstractActuators(Choice, eqx.Module):
-    """How the controller's commanded $u$ reaches the rigid body; ``plant.actuators`` names it.
-
-    A subclass with a ``name`` is registered in :data:`ACTUATORS`. Its methods take one
-    trajectory's arrays or a batch in trailing axes; ``omega`` is the rotors' state (None
-    without one), ``plant`` the true vehicle, ``model`` what the flight computer believes.
+    Its methods take one trajectory's arrays or a batch in trailing axes; ``omega`` is the
+    rotors' state (None without one), ``plant`` the true vehicle, ``model`` what the flight
+    computer believes.
     """
 
-    has_rotor_states: ClassVar[bool] = False  # the rotor speeds are states of the plant
-
-    registry = ACTUATORS
+    has_rotor_states: eqx.AbstractClassVar[bool]  # the rotor speeds are states of the plant
 
     def initial_rotor_speeds(self, plant: QuadrotorParams, model: QuadrotorParams):
         """The rotor states at t = 0 (None without rotor states)."""
@@ -338,7 +342,7 @@ class AbstractActuators(Choice, eqx.Module):
 class IdealActuators(AbstractActuators):
     """The paper's vehicle: $u$ is delivered at once and without limit."""
 
-    name = "ideal"
+    has_rotor_states: ClassVar[bool] = False
 
     def delivered_inputs(self, u, omega, plant, model):
         return u
@@ -348,7 +352,7 @@ class LimitedActuators(AbstractActuators):
     r"""Instant rotors with speed limits: the body receives $M_{plant}\,\omega^2$ of the
     clipped commanded speeds (:func:`commanded_squared_speeds`)."""
 
-    name = "limited"
+    has_rotor_states: ClassVar[bool] = False
 
     def delivered_inputs(self, u, omega, plant, model):
         return inputs_from_squared_speeds(commanded_squared_speeds(u, plant, model)[0], plant)
@@ -362,8 +366,7 @@ class LaggedActuators(AbstractActuators):
     body receives $M_{plant}\,\omega^2$ of the rotors' actual speeds. They start at the
     commanded speeds of the model's hover thrust $m g$ (no torque)."""
 
-    name = "lagged"
-    has_rotor_states = True
+    has_rotor_states: ClassVar[bool] = True
 
     def initial_rotor_speeds(self, plant, model):
         zero = jnp.zeros_like(model.m)
@@ -381,20 +384,16 @@ class LaggedActuators(AbstractActuators):
         return commanded_squared_speeds(u, plant, model)[1]
 
 
-AERODYNAMICS: dict[str, type] = {}  # name -> class, filled by subclassing
+class AbstractAerodynamics(eqx.Module):
+    """The aerodynamic force on the airframe; ``plant.aerodynamics`` names one
+    (:data:`quadjax.config.choices.CHOICES`).
 
-
-class AbstractAerodynamics(Choice, eqx.Module):
-    """The aerodynamic force on the airframe; ``plant.aerodynamics`` names it.
-
-    A subclass with a ``name`` is registered in :data:`AERODYNAMICS`. A static choice, so that
-    the paper's vehicle (``none``) compiles to the very program it always did (a traced zero
-    drag would give the same numbers only to rounding: XLA fuses the loop differently).
+    A static choice, so that the paper's vehicle (:class:`NoAerodynamics`) compiles to the very
+    program it always did (a traced zero drag would give the same numbers only to rounding: XLA
+    fuses the loop differently).
     """
 
-    registry = AERODYNAMICS
-
-    feels_wind: ClassVar[bool] = False  # the Dryden gusts act through this force
+    feels_wind: eqx.AbstractClassVar[bool]  # the Dryden gusts act through this force
 
     @abc.abstractmethod
     def drag_coefficient(self, plant: QuadrotorParams):
@@ -404,7 +403,7 @@ class AbstractAerodynamics(Choice, eqx.Module):
 class NoAerodynamics(AbstractAerodynamics):
     """The paper's vehicle: no aerodynamic force (``plant.drag`` is not used)."""
 
-    name = "none"
+    feels_wind: ClassVar[bool] = False
 
     def drag_coefficient(self, plant):
         return None
@@ -413,8 +412,7 @@ class NoAerodynamics(AbstractAerodynamics):
 class LinearDrag(AbstractAerodynamics):
     """:func:`aerodynamic_drag` with the coefficient ``plant.drag``, in the Dryden gusts."""
 
-    name = "linear"
-    feels_wind = True
+    feels_wind: ClassVar[bool] = True
 
     def drag_coefficient(self, plant):
         return plant.drag

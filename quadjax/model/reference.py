@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..settings import Choice, setting
+from ..settings import setting
 
 
 class ReferenceParams(eqx.Module):
@@ -36,17 +36,11 @@ class ReferenceParams(eqx.Module):
     yaw_rate: Float[Array, ""] = setting(0.0, "constant yaw rate of the moving kinds (rad/s)")
 
 
-REFERENCES: dict[str, type] = {}  # name -> class, filled by subclassing
-
-
-class AbstractReference(Choice, eqx.Module):
-    r"""A desired trajectory $(\xi_d(t), \psi_d(t))$; ``reference.kind`` names it.
-
-    A subclass with a ``name`` is registered in :data:`REFERENCES` and becomes a valid value of
-    ``reference.kind``; its derivatives come from JAX.
+class AbstractReference(eqx.Module):
+    r"""A desired trajectory $(\xi_d(t), \psi_d(t))$; ``reference.kind`` names one
+    (:data:`quadjax.config.choices.CHOICES`). Its derivatives come from JAX; its numbers are
+    traced (:class:`ReferenceParams`).
     """
-
-    registry = REFERENCES
 
     @abc.abstractmethod
     def __call__(self, t, params: ReferenceParams):
@@ -56,16 +50,12 @@ class AbstractReference(Choice, eqx.Module):
 class SetPoint(AbstractReference):
     r"""$\xi_d = p$, $\psi_d = \psi_0$ (the paper's section 6: $p = (2, 2, 3)$, $\psi_0 = \pi/4$)."""
 
-    name = "setpoint"
-
     def __call__(self, t, params):
         return params.position + 0.0 * t, params.yaw + 0.0 * t
 
 
 class Helix(AbstractReference):
     r"""$\xi_d = p + (r\cos\omega t, r\sin\omega t, v_z t)$, $\psi_d = \psi_0 + \dot\psi_d t$."""
-
-    name = "helix"
 
     def __call__(self, t, params):
         r, w = params.radius, params.angular_rate
@@ -76,17 +66,10 @@ class Helix(AbstractReference):
 class FigureEight(AbstractReference):
     r"""$\xi_d = p + (r\sin\omega t, \tfrac r2\sin 2\omega t, 0)$ (Gerono lemniscate), $\psi_d = \psi_0 + \dot\psi_d t$."""
 
-    name = "figure8"
-
     def __call__(self, t, params):
         r, w = params.radius, params.angular_rate
         offset = jnp.stack([r * jnp.sin(w * t), 0.5 * r * jnp.sin(2 * w * t), 0.0 * t])
         return params.position + offset, params.yaw + params.yaw_rate * t
-
-
-def reference_position_yaw(t, params: ReferenceParams, kind: str):
-    r"""$(\xi_d(t), \psi_d(t))$ of the reference named ``kind`` (a key of :data:`REFERENCES`)."""
-    return AbstractReference.named(kind)(t, params)
 
 
 def time_derivatives(f: Callable, t, order: int):
@@ -102,8 +85,8 @@ def time_derivatives(f: Callable, t, order: int):
     return jnp.stack(values)
 
 
-def reference_derivatives(t, params: ReferenceParams, kind: str):
+def reference_derivatives(t, params: ReferenceParams, reference: AbstractReference):
     r"""$\xi_d$ with derivatives 0..4 (shape 5 x 3) and $\psi_d$ with derivatives 0..2 (shape 3)."""
-    xi = time_derivatives(lambda s: reference_position_yaw(s, params, kind)[0], t, 4)
-    psi = time_derivatives(lambda s: reference_position_yaw(s, params, kind)[1], t, 2)
+    xi = time_derivatives(lambda s: reference(s, params)[0], t, 4)
+    psi = time_derivatives(lambda s: reference(s, params)[1], t, 2)
     return xi, psi

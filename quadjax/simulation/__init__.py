@@ -1,15 +1,20 @@
-"""The closed loop as one compiled, batched solve: solvers, divergence checks, metrics.
+"""The closed loop as one compiled, batched solve.
+
+- :mod:`~quadjax.simulation.spec`: the static settings (:class:`SimSpec`), the numeric inputs
+  (:class:`ClosedLoopParams`) and the state of a solve;
+- :mod:`~quadjax.simulation.loop`: the vector field, the loop over sensor samples,
+  :func:`simulate_batch` and :func:`simulate`;
+- :mod:`~quadjax.simulation.adjoint`: how reverse mode differentiates the loop;
+- :mod:`~quadjax.simulation.solvers`, :mod:`~quadjax.simulation.metrics`,
+  :mod:`~quadjax.simulation.divergence`, :mod:`~quadjax.simulation.feedback`.
 
 Public building blocks (for one's own programs around the closed loop):
-:func:`~quadjax.simulation.closed_loop.closed_loop_vector_field`,
-:func:`~quadjax.simulation.closed_loop.initial_state` and
-:func:`~quadjax.simulation.closed_loop.sensor_noise`.
+:func:`~quadjax.simulation.loop.closed_loop_vector_field`,
+:func:`~quadjax.simulation.loop.initial_state` and :func:`~quadjax.simulation.loop.sensor_noise`.
 """
 
-from .closed_loop import (
-    ClosedLoopParams,
-    ClosedLoopState,
-    SimSpec,
+from .adjoint import AbstractAdjoint, KeepStageInputs, RecomputePeriods
+from .loop import (
     SimulationResult,
     closed_loop_vector_field,
     initial_state,
@@ -17,10 +22,16 @@ from .closed_loop import (
     simulate,
     simulate_batch,
 )
+from .spec import ClosedLoopParams, ClosedLoopState, FieldArgs, PeriodInputs, SimSpec
 
 __all__ = [
+    "AbstractAdjoint",
     "ClosedLoopParams",
     "ClosedLoopState",
+    "FieldArgs",
+    "KeepStageInputs",
+    "PeriodInputs",
+    "RecomputePeriods",
     "SimSpec",
     "SimulationResult",
     "closed_loop_vector_field",

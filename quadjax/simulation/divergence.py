@@ -42,9 +42,9 @@ def _thrust_singular(state, solver_ok, params, spec):
 
 
 def _estimate_out_of_domain(state, solver_ok, params, spec):
-    if not spec.feedback_law.uses_estimate:
+    if not spec.feedback.uses_estimate:
         return jnp.asarray(False)
-    return ~spec.observer_kind.in_domain(state.observer)
+    return ~spec.observer.in_domain(state.observer)
 
 
 def _solver_failure(state, solver_ok, params, spec):

@@ -1,13 +1,20 @@
 """Per-trajectory outcome metrics, reduced sample by sample inside the solve.
 
-Pure ``init`` / ``update`` / ``finalize`` functions over a small accumulator, so a batch of
-trajectories never needs its full time series in memory. Samples are taken at the sensor rate;
-integrals use the rectangle rule on that grid.
+Each metric is declared once, in :data:`METRICS`: its name, unit and meaning, the per-sample
+term it accumulates, how samples fold into its accumulator (:class:`Reduction`), and how its
+value follows from the accumulated total. Pure ``init`` / ``update`` / ``finalize`` functions
+run the table over a small accumulator, so a batch of trajectories never needs its full time
+series in memory. Samples are taken at the sensor rate; integrals use the rectangle rule on that
+grid. The tables other modules read (:data:`METRIC_UNITS`, :data:`FINITE_METRICS`,
+:data:`SURVIVAL_METRICS`, :data:`COST_TERMS`) are views of :data:`METRICS`.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -52,143 +59,221 @@ class Sample(eqx.Module):
     saturated: Bool[Array, ""]  # the command puts some rotor at a speed limit
 
 
-class MetricAccumulator(eqx.Module):
-    n_window: Float[Array, ""]  # number of samples in the final window
-    sum_sq_position_window: Float[Array, ""]
-    sum_sq_yaw_window: Float[Array, ""]
-    sum_sq_est_position: Float[Array, ""]
-    sum_sq_est_attitude: Float[Array, ""]
-    sum_sq_est_velocity: Float[Array, ""]
-    iae_position: Float[Array, ""]
-    ise_position: Float[Array, ""]
-    ise_yaw: Float[Array, ""]
-    ise_estimation: Float[Array, ""]  # position estimation error
-    effort: Float[Array, ""]
-    chattering: Float[Array, ""]
-    last_outside_position: Float[Array, ""]  # last sample time outside the settling band
-    last_outside_yaw: Float[Array, ""]
-    peak_tilt: Float[Array, ""]
-    peak_thrust: Float[Array, ""]
-    min_thrust: Float[Array, ""]
-    peak_torque: Float[Array, ""]
-    final_position_error: Float[Array, ""]
-    final_yaw_error: Float[Array, ""]
-    previous_u: Float[Array, "4"]
-    n_samples: Float[Array, ""]  # samples recorded (up to the divergence)
-    n_saturated: Float[Array, ""]  # those with some rotor at a speed limit
-
-
-def init(dtype=jnp.float64) -> MetricAccumulator:
-    zero = jnp.zeros((), dtype)
-    return MetricAccumulator(
-        n_window=zero, sum_sq_position_window=zero, sum_sq_yaw_window=zero,
-        sum_sq_est_position=zero, sum_sq_est_attitude=zero, sum_sq_est_velocity=zero,
-        iae_position=zero, ise_position=zero, ise_yaw=zero, ise_estimation=zero, effort=zero, chattering=zero,
-        last_outside_position=zero, last_outside_yaw=zero,
-        peak_tilt=zero, peak_thrust=zero, min_thrust=jnp.full((), jnp.inf, dtype),
-        peak_torque=zero, final_position_error=zero, final_yaw_error=zero,
-        previous_u=jnp.full((4,), jnp.nan, dtype), n_samples=zero, n_saturated=zero,
-    )  # fmt: skip
-
-
 def wrap_angle(angle):
     """Angle difference wrapped to [-pi, pi)."""
     return (angle + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+class Quantities(NamedTuple):
+    """What the metrics' terms read of one sample, each computed once."""
+
+    sample: Sample
+    position_error: Float[Array, ""]  # |xi - xi_d| (m)
+    yaw_error: Float[Array, ""]  # |psi - psi_d| wrapped (rad)
+    estimation_error: Float[Array, "12"]  # X_hat - X
+    torque_change: Float[Array, ""]  # sum |u_i - u_i(previous sample)|, i = 2..4 (0 at first)
+
+
+class Totals(NamedTuple):
+    """What the metrics' values read besides their own total."""
+
+    n_window: Float[Array, ""]  # samples in the final window (at least 1)
+    n_samples: Float[Array, ""]  # samples recorded, up to any divergence (at least 1)
+    window_duration: Float[Array, ""]  # t_final - transient, at least one period (s)
+    period: float
+    t_final: float
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """How a term folds into its accumulator over the samples: ``fold(total, term, t, in_window,
+    period)`` gives the new total, starting from ``init``; ``in_window`` is 1 in the final
+    window (``t >= metrics.transient``) and 0 before it."""
+
+    name: str
+    init: float
+    fold: Callable
+
+
+SUM = Reduction("sum", 0.0, lambda total, term, t, w, period: total + term)
+INTEGRAL = Reduction("integral", 0.0, lambda total, term, t, w, period: total + period * term)
+WINDOW_SUM = Reduction("window sum", 0.0, lambda total, term, t, w, period: total + w * term)
+PEAK = Reduction("peak", 0.0, lambda total, term, t, w, period: jnp.maximum(total, term))
+TROUGH = Reduction("trough", math.inf, lambda total, term, t, w, period: jnp.minimum(total, term))
+LAST = Reduction("last", 0.0, lambda total, term, t, w, period: term)
+LAST_TIME = Reduction("last time", 0.0, lambda total, term, t, w, period: jnp.where(term, t, total))
+
+
+def _total(total, totals):
+    return total
+
+
+def _window_rms(total, totals):
+    return jnp.sqrt(total / totals.n_window)
+
+
+def _settling(last_outside, totals):
+    # The error is inside the band from the sample after the last excursion on.
+    return jnp.where(
+        last_outside > 0, jnp.minimum(last_outside + totals.period, totals.t_final), 0.0
+    )
+
+
+def _per_window_second(total, totals):
+    return total / totals.window_duration
+
+
+def _share_of_samples(total, totals):
+    return total / totals.n_samples
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One metric, declared once.
+
+    ``term(q)`` is its per-sample term (``q``: :class:`Quantities`, and ``settings``:
+    :class:`MetricSettings`), folded by ``reduction``; ``value(total, totals)`` is the metric.
+    ``stored``: a variable of runs and sweeps (otherwise only a tuning cost term);
+    ``finite``: measured up to any divergence, so finite for every trajectory (the others are
+    NaN for a diverged one); ``cost_term``: also returned as ``NAME_survived``, accumulated up
+    to the divergence, a term of the tuning cost; ``swept_survived``: that ``NAME_survived``
+    is stored by every sweep too.
+    """
+
+    name: str
+    unit: str
+    doc: str
+    reduction: Reduction
+    term: Callable
+    value: Callable = _total
+    stored: bool = True
+    finite: bool = False
+    cost_term: bool = False
+    swept_survived: bool = False
+
+
+def _squared(v):
+    return dot(v, v)
+
+
+METRICS = (
+    Metric("final_position_error", "m", "position error norm at t_final",
+           LAST, lambda q, s: q.position_error),
+    Metric("final_yaw_error", "rad", "yaw error at t_final",
+           LAST, lambda q, s: q.yaw_error),
+    Metric("position_rms_window", "m", "RMS position error norm over the final window",
+           WINDOW_SUM, lambda q, s: q.position_error**2, _window_rms),
+    Metric("yaw_rms_window", "rad", "RMS yaw error over the final window",
+           WINDOW_SUM, lambda q, s: q.yaw_error**2, _window_rms),
+    Metric("iae_position", "m s", "integral of the position error norm",
+           INTEGRAL, lambda q, s: q.position_error),
+    Metric("ise_position", "m^2 s", "integral of the squared position error norm",
+           INTEGRAL, lambda q, s: q.position_error**2, cost_term=True, swept_survived=True),
+    Metric("ise_yaw", "rad^2 s", "integral of the squared yaw error",
+           INTEGRAL, lambda q, s: q.yaw_error**2, stored=False, cost_term=True),
+    Metric("settling_time_position", "s", "time after which the position error stays in "
+           "metrics.position_band", LAST_TIME, lambda q, s: q.position_error > s.position_band,
+           _settling),
+    Metric("settling_time_yaw", "s", "time after which the yaw error stays in metrics.yaw_band",
+           LAST_TIME, lambda q, s: q.yaw_error > s.yaw_band, _settling),
+    Metric("estimation_rms_position", "m", "RMS position estimation error over the final window",
+           WINDOW_SUM, lambda q, s: _squared(q.estimation_error[0:3]), _window_rms),
+    Metric("estimation_rms_attitude", "rad", "RMS attitude estimation error over the final "
+           "window", WINDOW_SUM, lambda q, s: _squared(q.estimation_error[6:9]), _window_rms),
+    Metric("estimation_rms_velocity", "mixed (m/s, rad/s)", "RMS velocity and rate estimation "
+           "error over the final window", WINDOW_SUM,
+           lambda q, s: _squared(q.estimation_error[3:6]) + _squared(q.estimation_error[9:12]),
+           _window_rms),
+    Metric("ise_estimation", "m^2 s (position estimation error)", "integral of the squared "
+           "position estimation error", INTEGRAL, lambda q, s: _squared(q.estimation_error[0:3]),
+           stored=False, cost_term=True),
+    Metric("peak_tilt", "rad", "largest |phi| or |theta|",
+           PEAK, lambda q, s: jnp.max(jnp.abs(q.sample.X[6:8]))),
+    Metric("peak_thrust", "N", "largest commanded thrust",
+           PEAK, lambda q, s: q.sample.u[0]),
+    Metric("min_thrust", "N", "smallest commanded thrust",
+           TROUGH, lambda q, s: q.sample.u[0]),
+    Metric("peak_torque", "N m", "largest commanded torque component",
+           PEAK, lambda q, s: jnp.max(jnp.abs(q.sample.u[1:]))),
+    Metric("control_effort", "N^2 s (thrust about hover) + (N m)^2 s", "integral of the squared "
+           "thrust about hover plus the squared torques", INTEGRAL,
+           lambda q, s: (q.sample.u[0] - q.sample.hover_thrust) ** 2 + dot(q.sample.u[1:], q.sample.u[1:]),
+           cost_term=True),
+    Metric("chattering", "N m/s (torque total variation per second, final window)", "total "
+           "variation of the commanded torques per second of the final window", WINDOW_SUM,
+           lambda q, s: q.torque_change, _per_window_second, cost_term=True),
+    Metric("saturation_fraction", "1 (share of the samples, up to any divergence, with a rotor "
+           "at a limit)", "share of the samples at which the command put a rotor at a speed "
+           "limit (0 with ideal actuators)", SUM,
+           lambda q, s: q.sample.saturated.astype(q.position_error.dtype), _share_of_samples,
+           finite=True),
+)  # fmt: skip
+"""Every metric, in the order runs and sweeps store them."""
+
+METRIC_UNITS = {m.name: m.unit for m in METRICS if m.stored}
+"""Stored metrics and their units: NaN for a diverged trajectory, except :data:`FINITE_METRICS`."""
+
+FINITE_METRICS = tuple(m.name for m in METRICS if m.stored and m.finite)
+"""Metrics measured up to the divergence, so finite for every trajectory (a run that saturates
+and then diverges is what they are for)."""
+
+SURVIVAL_METRICS = {
+    "survival_time": "s",
+    **{f"{m.name}_survived": m.unit for m in METRICS if m.swept_survived},
+}
+"""Finite for every trajectory, diverged or not, and stored by every sweep: ``survival_time``
+is the time of divergence (``t_final`` when none), ``NAME_survived`` a metric accumulated up
+to it."""
+
+COST_TERMS = {m.name: m.unit for m in METRICS if m.cost_term}
+"""Terms of a tuning cost (:mod:`quadjax.tuning`), accumulated up to the divergence time (or
+``t_final``): ``finalize`` returns each as ``NAME_survived``, finite for every trajectory.
+Sweeps store only the :data:`SURVIVAL_METRICS` among them."""
+
+
+class MetricAccumulator(eqx.Module):
+    """The running totals of one trajectory: one per metric, and the counters their values
+    share."""
+
+    totals: dict[str, Float[Array, ""]]  # metric name -> its accumulated total
+    n_window: Float[Array, ""]  # samples in the final window
+    n_samples: Float[Array, ""]  # samples recorded (up to the divergence)
+    previous_u: Float[Array, "4"]  # the command at the previous sample (NaN before the first)
+
+
+def init(dtype=jnp.float64) -> MetricAccumulator:
+    return MetricAccumulator(
+        totals={m.name: jnp.full((), m.reduction.init, dtype) for m in METRICS},
+        n_window=jnp.zeros((), dtype),
+        n_samples=jnp.zeros((), dtype),
+        previous_u=jnp.full((4,), jnp.nan, dtype),
+    )
 
 
 def update(
     acc: MetricAccumulator, s: Sample, settings: MetricSettings, period: float
 ) -> MetricAccumulator:
     position_error = jnp.sqrt(dot(s.X[0:3] - s.xi_ref, s.X[0:3] - s.xi_ref))
-    yaw_error = jnp.abs(wrap_angle(s.X[8] - s.psi_ref))
-    estimation_error = s.X_hat - s.X
-    in_window = (s.t >= settings.transient).astype(acc.n_window.dtype)
     torque_change = dot(jnp.abs(s.u[1:] - acc.previous_u[1:]), jnp.ones(3, s.u.dtype))
-    torque_change = jnp.where(jnp.isfinite(torque_change), torque_change, 0.0)
-    return MetricAccumulator(
-        n_window=acc.n_window + in_window,
-        sum_sq_position_window=acc.sum_sq_position_window + in_window * position_error**2,
-        sum_sq_yaw_window=acc.sum_sq_yaw_window + in_window * yaw_error**2,
-        sum_sq_est_position=acc.sum_sq_est_position
-        + in_window * dot(estimation_error[0:3], estimation_error[0:3]),
-        sum_sq_est_attitude=acc.sum_sq_est_attitude
-        + in_window * dot(estimation_error[6:9], estimation_error[6:9]),
-        sum_sq_est_velocity=acc.sum_sq_est_velocity
-        + in_window
-        * (
-            dot(estimation_error[3:6], estimation_error[3:6])
-            + dot(estimation_error[9:12], estimation_error[9:12])
-        ),
-        iae_position=acc.iae_position + period * position_error,
-        ise_position=acc.ise_position + period * position_error**2,
-        ise_yaw=acc.ise_yaw + period * yaw_error**2,
-        ise_estimation=acc.ise_estimation
-        + period * dot(estimation_error[0:3], estimation_error[0:3]),
-        effort=acc.effort + period * ((s.u[0] - s.hover_thrust) ** 2 + dot(s.u[1:], s.u[1:])),
-        chattering=acc.chattering + in_window * torque_change,
-        last_outside_position=jnp.where(
-            position_error > settings.position_band, s.t, acc.last_outside_position
-        ),
-        last_outside_yaw=jnp.where(yaw_error > settings.yaw_band, s.t, acc.last_outside_yaw),
-        peak_tilt=jnp.maximum(acc.peak_tilt, jnp.max(jnp.abs(s.X[6:8]))),
-        peak_thrust=jnp.maximum(acc.peak_thrust, s.u[0]),
-        min_thrust=jnp.minimum(acc.min_thrust, s.u[0]),
-        peak_torque=jnp.maximum(acc.peak_torque, jnp.max(jnp.abs(s.u[1:]))),
-        final_position_error=position_error,
-        final_yaw_error=yaw_error,
-        previous_u=s.u,
-        n_samples=acc.n_samples + 1.0,
-        n_saturated=acc.n_saturated + s.saturated.astype(acc.n_saturated.dtype),
+    q = Quantities(
+        sample=s,
+        position_error=position_error,
+        yaw_error=jnp.abs(wrap_angle(s.X[8] - s.psi_ref)),
+        estimation_error=s.X_hat - s.X,
+        torque_change=jnp.where(jnp.isfinite(torque_change), torque_change, 0.0),
     )
-
-
-METRIC_UNITS = {
-    "final_position_error": "m",
-    "final_yaw_error": "rad",
-    "position_rms_window": "m",
-    "yaw_rms_window": "rad",
-    "iae_position": "m s",
-    "ise_position": "m^2 s",
-    "settling_time_position": "s",
-    "settling_time_yaw": "s",
-    "estimation_rms_position": "m",
-    "estimation_rms_attitude": "rad",
-    "estimation_rms_velocity": "mixed (m/s, rad/s)",
-    "peak_tilt": "rad",
-    "peak_thrust": "N",
-    "min_thrust": "N",
-    "peak_torque": "N m",
-    "control_effort": "N^2 s (thrust about hover) + (N m)^2 s",
-    "chattering": "N m/s (torque total variation per second, final window)",
-    "saturation_fraction": "1 (share of the samples, up to any divergence, with a rotor at a limit)",
-}
-"""Metrics, NaN for a diverged trajectory, except those of :data:`FINITE_METRICS`."""
-
-FINITE_METRICS = ("saturation_fraction",)
-"""Metrics of :data:`METRIC_UNITS` measured up to the divergence, so finite for every trajectory
-(a run that saturates and then diverges is what they are for)."""
-
-
-SURVIVAL_METRICS = {
-    "survival_time": "s",
-    "ise_position_survived": "m^2 s",
-}
-"""Finite for every trajectory, diverged or not, and stored by every sweep.
-
-``survival_time`` is the time of divergence (``t_final`` when none) and
-``ise_position_survived`` the integral of the squared position error up to it.
-"""
-
-COST_TERMS = {
-    "ise_position": "m^2 s",
-    "ise_yaw": "rad^2 s",
-    "control_effort": "N^2 s (thrust about hover) + (N m)^2 s",
-    "chattering": "N m/s (torque total variation per second, final window)",
-    "ise_estimation": "m^2 s (position estimation error)",
-}
-"""Terms of a tuning cost (:mod:`quadjax.tuning`), accumulated up to the divergence time (or
-``t_final``): ``finalize`` returns each as ``NAME_survived``, finite for every trajectory.
-Sweeps store only the :data:`SURVIVAL_METRICS` among them."""
+    in_window = (s.t >= settings.transient).astype(acc.n_window.dtype)
+    return MetricAccumulator(
+        totals={
+            m.name: m.reduction.fold(
+                acc.totals[m.name], m.term(q, settings), s.t, in_window, period
+            )
+            for m in METRICS
+        },
+        n_window=acc.n_window + in_window,
+        n_samples=acc.n_samples + 1.0,
+        previous_u=s.u,
+    )
 
 
 def finalize(
@@ -201,47 +286,20 @@ def finalize(
 ) -> dict[str, Array]:
     """Metric values (keys of :data:`METRIC_UNITS`), NaN for a diverged trajectory (invalid)
     except the :data:`FINITE_METRICS`, and, finite for every trajectory, ``survival_time`` and
-    each of the :data:`COST_TERMS` as ``NAME_survived``.
-
-    ``saturation_fraction`` is the share of the sensor samples, up to any divergence, at which
-    the command put some rotor at a speed limit (0 with ideal actuators)."""
-    n = jnp.maximum(acc.n_window, 1.0)
-    window_duration = jnp.maximum(t_final - settings.transient, period)
-
-    def settling(last_outside):
-        # The error is inside the band from the sample after the last excursion on.
-        return jnp.where(last_outside > 0, jnp.minimum(last_outside + period, t_final), 0.0)
-
+    each of the :data:`COST_TERMS` as ``NAME_survived``."""
+    totals = Totals(
+        n_window=jnp.maximum(acc.n_window, 1.0),
+        n_samples=jnp.maximum(acc.n_samples, 1.0),
+        window_duration=jnp.maximum(t_final - settings.transient, period),
+        period=period,
+        t_final=t_final,
+    )
+    computed = {m.name: m.value(acc.totals[m.name], totals) for m in METRICS}
     values = {
-        "final_position_error": acc.final_position_error,
-        "final_yaw_error": acc.final_yaw_error,
-        "position_rms_window": jnp.sqrt(acc.sum_sq_position_window / n),
-        "yaw_rms_window": jnp.sqrt(acc.sum_sq_yaw_window / n),
-        "iae_position": acc.iae_position,
-        "ise_position": acc.ise_position,
-        "settling_time_position": settling(acc.last_outside_position),
-        "settling_time_yaw": settling(acc.last_outside_yaw),
-        "estimation_rms_position": jnp.sqrt(acc.sum_sq_est_position / n),
-        "estimation_rms_attitude": jnp.sqrt(acc.sum_sq_est_attitude / n),
-        "estimation_rms_velocity": jnp.sqrt(acc.sum_sq_est_velocity / n),
-        "peak_tilt": acc.peak_tilt,
-        "peak_thrust": acc.peak_thrust,
-        "min_thrust": acc.min_thrust,
-        "peak_torque": acc.peak_torque,
-        "control_effort": acc.effort,
-        "chattering": acc.chattering / window_duration,
-        "saturation_fraction": acc.n_saturated / jnp.maximum(acc.n_samples, 1.0),
-    }
-    survived = {
-        "ise_position": acc.ise_position,
-        "ise_yaw": acc.ise_yaw,
-        "control_effort": acc.effort,
-        "chattering": acc.chattering / window_duration,
-        "ise_estimation": acc.ise_estimation,
-    }
-    values = {
-        k: v if k in FINITE_METRICS else jnp.where(diverged, jnp.nan, v) for k, v in values.items()
+        m.name: computed[m.name] if m.finite else jnp.where(diverged, jnp.nan, computed[m.name])
+        for m in METRICS
+        if m.stored
     }
     values["survival_time"] = jnp.where(diverged, divergence_time, t_final)
-    values.update({f"{name}_survived": survived[name] for name in COST_TERMS})
+    values.update({f"{m.name}_survived": computed[m.name] for m in METRICS if m.cost_term})
     return values

@@ -1,5 +1,9 @@
 """The integrators the closed loop offers, and fixed-step explicit Runge-Kutta with unrolled stages.
 
+Each method is a small final class (:class:`RK4`, :class:`Tsit5`, ...) holding its Butcher
+tableau, its order and, where it has an error estimate, diffrax's adaptive solver of the same
+tableau; ``sim.solver`` names one (:data:`quadjax.config.choices.CHOICES`).
+
 Fixed steps run :class:`UnrolledERK`, a diffrax solver that writes a Butcher tableau's stages
 out at trace time: each stage is straight-line code that XLA fuses with the vector field.
 diffrax's own Runge-Kutta solvers loop over the stages, keeping them in a buffer combined by dot
@@ -63,8 +67,8 @@ class Tableau:
         )
 
 
-EULER = Tableau(c=(), a_lower=(), b=(1.0,))
-RK4 = Tableau(
+EULER_TABLEAU = Tableau(c=(), a_lower=(), b=(1.0,))
+RK4_TABLEAU = Tableau(
     c=(0.5, 0.5, 1.0), a_lower=((0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)), b=(1 / 6, 1 / 3, 1 / 3, 1 / 6)
 )  # the classical 4th-order method
 
@@ -274,24 +278,69 @@ def stage_pullback(tableau: Tableau, field, stage_inputs, args, t1, n_steps: int
     return ct_y0, treedef.unflatten(ct_args)
 
 
-@dataclass(frozen=True)
-class SolverChoice:
-    """A method the closed loop offers: its tableau (fixed steps), order, and adaptive solver."""
+class AbstractMethod(eqx.Module):
+    """A Runge-Kutta method of the closed loop: its tableau (fixed steps, :class:`UnrolledERK`),
+    its order, and diffrax's adaptive solver of the same tableau (None: no error estimate)."""
 
-    tableau: Tableau
-    order: int
-    adaptive: type[diffrax.AbstractAdaptiveSolver] | None  # None: no error estimate
+    tableau: eqx.AbstractClassVar[Tableau]
+    order: eqx.AbstractClassVar[int]
+    adaptive: eqx.AbstractClassVar[type[diffrax.AbstractAdaptiveSolver] | None]
 
     def fixed_step_solver(self) -> UnrolledERK:
         return UnrolledERK(self.tableau, self.order)
 
 
-SOLVERS = {
-    "euler": SolverChoice(EULER, 1, None),
-    "heun": SolverChoice(Tableau.of(diffrax.Heun.tableau), 2, diffrax.Heun),
-    "bosh3": SolverChoice(Tableau.of(diffrax.Bosh3.tableau), 3, diffrax.Bosh3),
-    "rk4": SolverChoice(RK4, 4, None),
-    "tsit5": SolverChoice(Tableau.of(diffrax.Tsit5.tableau), 5, diffrax.Tsit5),
-    "dopri5": SolverChoice(Tableau.of(diffrax.Dopri5.tableau), 5, diffrax.Dopri5),
-    "dopri8": SolverChoice(Tableau.of(diffrax.Dopri8.tableau), 8, diffrax.Dopri8),
-}
+class Euler(AbstractMethod):
+    """Forward Euler, order 1 (no error estimate)."""
+
+    tableau: ClassVar[Tableau] = EULER_TABLEAU
+    order: ClassVar[int] = 1
+    adaptive: ClassVar[None] = None
+
+
+class Heun(AbstractMethod):
+    """Heun's method, order 2, with diffrax's embedded Euler estimate."""
+
+    tableau: ClassVar[Tableau] = Tableau.of(diffrax.Heun.tableau)
+    order: ClassVar[int] = 2
+    adaptive: ClassVar[type] = diffrax.Heun
+
+
+class Bosh3(AbstractMethod):
+    """Bogacki-Shampine, order 3."""
+
+    tableau: ClassVar[Tableau] = Tableau.of(diffrax.Bosh3.tableau)
+    order: ClassVar[int] = 3
+    adaptive: ClassVar[type] = diffrax.Bosh3
+
+
+class RK4(AbstractMethod):
+    """The classical Runge-Kutta method, order 4 (no error estimate): the paper's runs."""
+
+    tableau: ClassVar[Tableau] = RK4_TABLEAU
+    order: ClassVar[int] = 4
+    adaptive: ClassVar[None] = None
+
+
+class Tsit5(AbstractMethod):
+    """Tsitouras' 5(4) method."""
+
+    tableau: ClassVar[Tableau] = Tableau.of(diffrax.Tsit5.tableau)
+    order: ClassVar[int] = 5
+    adaptive: ClassVar[type] = diffrax.Tsit5
+
+
+class Dopri5(AbstractMethod):
+    """Dormand-Prince 5(4)."""
+
+    tableau: ClassVar[Tableau] = Tableau.of(diffrax.Dopri5.tableau)
+    order: ClassVar[int] = 5
+    adaptive: ClassVar[type] = diffrax.Dopri5
+
+
+class Dopri8(AbstractMethod):
+    """Dormand-Prince 8(7)."""
+
+    tableau: ClassVar[Tableau] = Tableau.of(diffrax.Dopri8.tableau)
+    order: ClassVar[int] = 8
+    adaptive: ClassVar[type] = diffrax.Dopri8

@@ -26,7 +26,7 @@ import numpy as np
 from ..config.files import ConfigError
 from ..config.scenario import Scenario, section_settings
 from ..model.controller import lambdas_from_poles
-from ..simulation.closed_loop import ClosedLoopParams
+from ..simulation.spec import ClosedLoopParams
 
 # Keys that set the sliding surfaces through their poles (the lambdas are derived).
 POLE_KEYS = {"controller.poles_xi": 3, "controller.pole_psi": 1}

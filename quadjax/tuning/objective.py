@@ -16,17 +16,15 @@ $\alpha$ (the mean of the $\lceil \alpha n\rceil$ largest costs) or its $q$-quan
 
 The gradient is taken through the fixed-step solve in reverse mode (``jax.grad``, the
 default) or forward mode (``jax.jacfwd``: one tangent per free gain, pushed along with the
-solve). With ``adjoint_precision: 32`` (the default) the forward pass keeps every stage's input
-in 32 bits and the reverse pass transposes the stages from them in 32 bits
-(:func:`quadjax.simulation.closed_loop.period_keeping_stage_inputs`): nothing is recomputed
-from a period's start, the value and the trajectory stay 64-bit, and the gradient differs from
-the 64-bit one by a few 1e-6 of a component, far below its spread over minibatches. With
-``adjoint_precision: 64`` reverse mode differentiates through the checkpointed loop over sample
-periods, its Runge-Kutta stages in a loop (``SimSpec.stage_loop``): the same arithmetic as the
-unrolled stages, in a program that compiles in half the time at the same speed; it takes about
-1.5x as long as the 32-bit pass, for half the memory (docs/performance.md). Forward mode keeps
-the stages unrolled, which is faster there. Where the steps are adaptive or the tableau not a
-chain, reverse mode checkpoints each period in 64 bits. The gradient's programs compile with
+solve). Reverse mode differentiates the loop with the adjoint of :data:`ADJOINTS` that the
+tuning file's ``adjoint_precision`` names (:mod:`quadjax.simulation.adjoint`): with 32 (the
+default), :class:`~quadjax.simulation.adjoint.KeepStageInputs` in 32 bits, the forward pass
+keeping every stage's input and the reverse pass transposing the stages from them, while the
+value and the trajectory stay 64-bit; with 64,
+:class:`~quadjax.simulation.adjoint.RecomputePeriods` with its stages in a loop. Their cost and
+their difference are measured in docs/performance.md. Forward mode keeps the stages unrolled,
+which is faster there. Where the steps are adaptive or the tableau not a chain, reverse mode
+checkpoints each period in 64 bits. The gradient's programs compile with
 :data:`COMPILER_OPTIONS`.
 
 When the configured switching law is ``sign`` or ``sat``, the gradient is taken through
@@ -49,15 +47,17 @@ import numpy as np
 
 from ..analysis.success import CRITERION_INPUTS
 from ..config.study import Study
+from ..engine.batching import in_sub_batches, over_devices, sub_batch_size
 from ..engine.compile import kept_module
-from ..engine.kernel import in_sub_batches, sub_batch_size
 from ..engine.randomness import draw_trajectory, initial_error_weights
-from ..simulation.closed_loop import ClosedLoopParams, SimSpec, simulate_batch
+from ..model.controller import Saturation, Sign, Tanh
+from ..simulation.adjoint import AbstractAdjoint, KeepStageInputs, RecomputePeriods
+from ..simulation.loop import simulate_batch
 from ..simulation.metrics import COST_TERMS
+from ..simulation.spec import ClosedLoopParams, SimSpec
 from .gains import GainMap
 
-SMOOTH_SWITCHING = "tanh"
-NEEDS_SMOOTHING = ("sign", "sat")
+NEEDS_SMOOTHING = (Sign, Saturation)  # switching laws the gradient is taken through tanh for
 
 
 def aggregate(costs, risk) -> jax.Array:
@@ -71,10 +71,16 @@ def aggregate(costs, risk) -> jax.Array:
     return jnp.quantile(costs, level)
 
 
+def needs_smoothing(spec: SimSpec) -> bool:
+    """Whether the spec's switching law is ``sign`` or ``sat`` (:data:`NEEDS_SMOOTHING`)."""
+    return isinstance(spec.controller.switching, NEEDS_SMOOTHING)
+
+
 def gradient_spec(spec: SimSpec) -> SimSpec:
     """The spec the gradient is taken through: ``sign``/``sat`` smoothed to ``tanh``."""
-    if spec.switching in NEEDS_SMOOTHING:
-        return dataclasses.replace(spec, switching=SMOOTH_SWITCHING)
+    if needs_smoothing(spec):
+        controller = dataclasses.replace(spec.controller, switching=Tanh())
+        return dataclasses.replace(spec, controller=controller)
     return spec
 
 
@@ -141,7 +147,7 @@ def _outcomes(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost
     """One trajectory per row of ``z`` (n, size) with its seed index, split over the devices and
     run in sub-batches: ``{name: (n,)}`` of :data:`OUTCOMES`."""
     params0 = stream.params
-    if smooth and spec.switching in NEEDS_SMOOTHING:
+    if smooth and needs_smoothing(spec):
         k0 = jnp.minimum(params0.controller.k0, cost.k0_max)
         params0 = eqx.tree_at(lambda p: p.controller.k0, params0, k0)
     if smooth:
@@ -170,26 +176,17 @@ def objective(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost
     return aggregate(trajectory_cost(out, cost, spec.t_final), cost.risk), out
 
 
-# adjoint_precision -> reverse mode's program: in 64 bits the checkpointed loop over sample
-# periods, its stages in a loop; in 32 bits every stage's input kept, and the stages
-# transposed from them
-REVERSE_PASSES = {
-    32: {"stage_loop": True, "keep_stage_inputs": True, "adjoint_dtype": "float32"},
-    64: {"stage_loop": True, "keep_stage_inputs": False, "adjoint_dtype": None},
+ADJOINTS: dict[int, AbstractAdjoint] = {
+    32: KeepStageInputs(dtype="float32"),
+    64: RecomputePeriods(stage_loop=True),
 }
+"""A tuning file's ``adjoint_precision`` -> the adjoint reverse mode differentiates the loop with."""
 
 
-def reverse_spec(spec: SimSpec, adjoint_precision: int) -> SimSpec:
-    """The spec reverse mode runs with ``adjoint_precision`` bits (:data:`REVERSE_PASSES`)."""
-    return dataclasses.replace(spec, **REVERSE_PASSES[adjoint_precision])
-
-
-@functools.partial(jax.jit, static_argnames=("gains", "spec", "cost", "mode", "adjoint_precision"))
-def value_and_gradient(
-    z, seed_index, stream: Stream, *, gains, spec, cost, mode, adjoint_precision
-):
-    """``(value, gradient, outcomes)`` of :func:`objective` in forward or reverse mode, the
-    reverse pass in ``adjoint_precision`` bits (module docstring)."""
+@functools.partial(jax.jit, static_argnames=("gains", "spec", "cost", "mode", "adjoint"))
+def value_and_gradient(z, seed_index, stream: Stream, *, gains, spec, cost, mode, adjoint):
+    """``(value, gradient, outcomes)`` of :func:`objective` in forward or reverse mode, reverse
+    mode differentiating the loop with ``adjoint`` (:data:`ADJOINTS`)."""
     if mode == "forward":
         gradient, (value, out) = jax.jacfwd(
             lambda z_: (lambda v, o: (v, (v, o)))(
@@ -199,7 +196,7 @@ def value_and_gradient(
         )(z)
     elif mode == "reverse":
         (value, out), gradient = jax.value_and_grad(objective, has_aux=True)(
-            z, seed_index, stream, gains, reverse_spec(spec, adjoint_precision), cost
+            z, seed_index, stream, gains, dataclasses.replace(spec, adjoint=adjoint), cost
         )
     else:
         raise ValueError(f"gradient mode must be 'forward' or 'reverse', not {mode!r}")
@@ -215,9 +212,9 @@ def evaluate(z_rows, seed_index, stream: Stream, *, gains, spec, cost):
 
 
 # XLA options of a kept program, by the name of its function and by platform. On a CPU, XLA's
-# fusion emitters (its default) compiled the 32-bit reverse-mode gradient in 20 s and ran it in
-# 3.4 s; its loop emitters in 14 s and 2.7 s (docs/performance.md). The solve that evaluates
-# gains keeps XLA's defaults, and with them the results of the studies.
+# loop emitters compile and run the reverse-mode gradient faster than its fusion emitters, its
+# default (docs/performance.md). The solve that evaluates gains keeps XLA's defaults, and with
+# them the results of the studies.
 COMPILER_OPTIONS = {"value_and_gradient": {"cpu": {"xla_cpu_use_fusion_emitters": False}}}
 
 
@@ -248,34 +245,6 @@ def kept(fn: Callable, **static) -> Callable:
 
 
 _PROGRAMS: dict = {}  # kept programs of this process, shared by every caller of `kept`
-
-
-def over_devices(fn: Callable) -> Callable:
-    """``fn`` over a batch (leading axis of every argument), split over the local devices with
-    ``shard_map`` (padded to a multiple of their number by repeating the last row)."""
-    devices = jax.local_devices()
-    if len(devices) == 1:
-        return fn
-    from jax.sharding import Mesh, PartitionSpec
-
-    mesh = Mesh(np.asarray(devices), ("batch",))
-    sharded = jax.shard_map(
-        fn,
-        mesh=mesh,
-        in_specs=PartitionSpec("batch"),
-        out_specs=PartitionSpec("batch"),
-        check_vma=False,  # the loop carries start unvarying (scan-vma); each shard is independent
-    )
-
-    def batched(*args):
-        n = jax.tree.leaves(args)[0].shape[0]
-        pad = -n % len(devices)
-        if pad:
-            args = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), args)
-        out = sharded(*args)
-        return jax.tree.map(lambda a: a[:n], out)
-
-    return batched
 
 
 def seed_block(start: int, n: int) -> np.ndarray:

@@ -29,9 +29,18 @@ import numpy as np
 
 from ..analysis.cells import clopper_pearson
 from .config import Tuning, resolved_yaml
-from .objective import Cost, Stream, aggregate, evaluate, kept, seed_block, value_and_gradient
+from .objective import (
+    ADJOINTS,
+    Cost,
+    Stream,
+    aggregate,
+    evaluate,
+    kept,
+    seed_block,
+    value_and_gradient,
+)
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: the optimiser's state is optax.apply_if_finite's
 
 
 def _global_rng_state():
@@ -76,8 +85,13 @@ def cost_of(tuning: Tuning) -> Cost:
     return Cost.of(tuning.config.objective, tuning.config.smoothing)
 
 
+# optax.apply_if_finite gives up on skipping after this many non-finite steps in a row: never
+NEVER_GIVE_UP = 10**9
+
+
 def make_optimizer(tuning: Tuning):
-    """The optax chain: global-norm clipping, then the named optimiser with its schedule."""
+    """The optax chain: global-norm clipping, then the named optimiser with its schedule, inside
+    ``optax.apply_if_finite``, which skips (and counts) a step whose gradient is not finite."""
     import optax
 
     settings = tuning.config.optimizer
@@ -88,9 +102,9 @@ def make_optimizer(tuning: Tuning):
     elif settings.schedule == "exponential":
         rate = optax.exponential_decay(rate, horizon, settings.end_factor)
     optimizer = getattr(optax, settings.name)(learning_rate=rate, **settings.options)
-    if settings.clip is None:
-        return optimizer
-    return optax.chain(optax.clip_by_global_norm(settings.clip), optimizer)
+    if settings.clip is not None:
+        optimizer = optax.chain(optax.clip_by_global_norm(settings.clip), optimizer)
+    return optax.apply_if_finite(optimizer, NEVER_GIVE_UP)
 
 
 class HeldOut:
@@ -218,7 +232,9 @@ class Session:
             return run
 
         @jax.jit
-        def update(grads, state, z):
+        def update(value, grads, state, z):
+            # a non-finite value skips the step too: apply_if_finite checks the gradient only
+            grads = jnp.where(jnp.isfinite(value), grads, jnp.nan)
             updates, state = optimizer.update(grads, state, z)
             return optax.apply_updates(z, updates), state
 
@@ -226,7 +242,7 @@ class Session:
             value_and_gradient,
             **self.static,
             mode=config.gradient,
-            adjoint_precision=config.adjoint_precision,
+            adjoint=ADJOINTS[config.adjoint_precision],
         )
         steps = config.steps
         bar = self._bar("adam", steps * self.n, run.trajectories)
@@ -238,16 +254,13 @@ class Session:
             value, grads, _ = jax.device_get(
                 gradient(jnp.asarray(run.z), jnp.asarray(seeds), self.train)
             )  # fmt: skip
-            finite = bool(np.isfinite(value) and np.all(np.isfinite(grads)))
+            z, state = update(value, jnp.asarray(grads), run.state, jnp.asarray(run.z))
+            run.z, run.state = np.asarray(z), jax.device_get(state)
+            run.skipped = int(run.state.total_notfinite)
             run.history[-1].update(
                 train_cost=float(value), gradient_norm=float(np.linalg.norm(grads)),
-                skipped=not finite,
+                skipped=not bool(run.state.last_finite),
             )  # fmt: skip
-            if finite:
-                z, state = update(jnp.asarray(grads), run.state, jnp.asarray(run.z))
-                run.z, run.state = np.asarray(z), jax.device_get(state)
-            else:
-                run.skipped += 1
             keep_going = self._next_row(run, self.n, last=run.step + 1 == steps)
             bar.update(self.n)
             if run.step % config.checkpoint_every == 0:

@@ -86,7 +86,8 @@ def test_lipschitz_constant_from_autodiff_matches_finite_differences():
 
 @pytest.mark.slow
 def test_theorem1_on_a_small_study(tmp_path):
-    from quadjax.analysis.theorem1 import certified_table, evaluate_study
+    from quadjax.analysis.theorem1 import certified_table
+    from quadjax.engine.certificates import theorem1_quantities as evaluate_study
 
     study = quadjax.load_study({
         "name": "t1", "scenario": {"sim.t_final": 2.0, "metrics.transient": 1.0},

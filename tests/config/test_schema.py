@@ -7,14 +7,11 @@ import pytest
 
 import quadjax
 from quadjax.config import scenario as schema
+from quadjax.config.choices import CHOICES, choice_names
 from quadjax.config.study import STATIC_KEYS
-from quadjax.model.controller import SWITCHING_LAWS
-from quadjax.model.observer import OBSERVERS
 from quadjax.model.plant import QuadrotorParams
-from quadjax.model.reference import REFERENCES
 from quadjax.settings import declared_settings, undeclared_fields
-from quadjax.simulation.closed_loop import FEEDBACKS, SimSpec
-from quadjax.simulation.solvers import SOLVERS
+from quadjax.simulation.spec import SimSpec
 
 
 @pytest.mark.parametrize("group", list(schema.GROUP_SECTION), ids=lambda g: g.__name__)
@@ -53,21 +50,59 @@ def literal_choices(section, key):
     return set(get_args(annotation))
 
 
-def test_discrete_choices_are_their_registries():
-    assert (
-        literal_choices("controller", "switching") == set(SWITCHING_LAWS) == {"sign", "tanh", "sat"}
-    )
-    assert literal_choices("controller", "feedback") == set(FEEDBACKS) == {"output", "state"}
-    assert (
-        literal_choices("reference", "kind") == set(REFERENCES) == {"setpoint", "helix", "figure8"}
-    )
-    assert literal_choices("observer", "kind") == set(OBSERVERS) == {"riccati", "high_gain", "ekf"}
-    assert literal_choices("sim", "solver") == set(SOLVERS)
+def test_discrete_choices_are_the_table_of_choices():
+    assert literal_choices("controller", "switching") == {"sign", "tanh", "sat"}
+    assert literal_choices("controller", "feedback") == {"output", "state"}
+    assert literal_choices("reference", "kind") == {"setpoint", "helix", "figure8"}
+    assert literal_choices("observer", "kind") == {"riccati", "high_gain", "ekf"}
+    for key, choice in CHOICES.items():
+        section, name = key.split(".")
+        assert literal_choices(section, name) == set(choice.options), key
+        assert schema.SECTION_MODELS[section].model_fields[name].default == choice.default
+
+
+@pytest.mark.parametrize("key", sorted(CHOICES))
+def test_every_named_choice_reaches_the_spec_as_an_instance_of_its_class(key):
+    """A scenario's name becomes an instance of the table's class (no string reaches the
+    core), and the spec's instances name back to the scenario's names."""
+    for name, cls in CHOICES[key].options.items():
+        spec = quadjax.Scenario.from_mapping({key: name}).spec()
+        instance = (
+            spec.controller.switching
+            if key == "controller.switching"
+            else getattr(spec, CHOICES[key].field)
+        )
+        assert type(instance) is cls
+        assert choice_names(spec)[key] == name
+    for field in dataclasses.fields(SimSpec):
+        assert not isinstance(getattr(quadjax.Scenario().spec(), field.name), str), field.name
+
+
+def test_choice_classes_are_final_and_their_bases_abstract():
+    """Every class of the table is final (nothing of the table derives from it), derives from
+    an abstract base that cannot be instantiated (equinox's rule), and hashes, as a static spec
+    must."""
+    classes = {cls for choice in CHOICES.values() for cls in choice.options.values()}
+    for cls in classes:
+        assert not any(issubclass(other, cls) for other in classes - {cls}), cls
+        base = cls.__mro__[1]
+        assert base.__name__.startswith("Abstract"), cls
+        with pytest.raises(TypeError):
+            base()
+    spec = quadjax.Scenario().spec()
+    assert hash(spec) == hash(quadjax.Scenario().spec()) and spec == quadjax.Scenario().spec()
+    assert spec != quadjax.Scenario.from_mapping({"controller.switching": "sat"}).spec()
 
 
 def test_static_keys_are_the_fields_of_simspec():
+    """The static keys are SimSpec's numbers and the keys of the choices that fill its other
+    fields (the switching law inside the controller)."""
     fields = {f.name for f in dataclasses.fields(SimSpec)} - set(schema.DERIVED_FIELDS[SimSpec])
-    assert len(STATIC_KEYS - {"seed"}) == len(fields)
+    assert STATIC_KEYS - {"seed"} == {
+        f"{declared.section}.{declared.key or name}"
+        for name, declared in declared_settings(SimSpec).items()
+    } | set(CHOICES)
+    assert len(STATIC_KEYS - {"seed"}) == len(fields) + len(CHOICES)
     for key in STATIC_KEYS - {"seed"}:
         section, name = key.split(".")
         assert section in schema.SECTIONS and name in schema.SECTION_MODELS[section].model_fields

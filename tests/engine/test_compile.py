@@ -13,7 +13,7 @@ def test_source_digest_covers_every_subpackage(tmp_path, monkeypatch):
     monkeypatch.setattr(compile_module, "PACKAGE_ROOT", copy)
     original = compile_module.source_digest()
     assert original == compile_module.source_digest()
-    for module in ("model/observer.py", "simulation/closed_loop.py", "engine/kernel.py", "cli.py"):
+    for module in ("model/observer.py", "simulation/loop.py", "engine/kernel.py", "cli.py"):
         path = copy / module
         text = path.read_text()
         path.write_text(text + "\n# changed\n")

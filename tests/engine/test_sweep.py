@@ -15,7 +15,8 @@ import xarray as xr
 
 import quadjax
 from quadjax.config.study import load_study
-from quadjax.engine import runner, store
+from quadjax.engine import store
+from quadjax.engine.evaluator import TrajectoryEvaluator
 from quadjax.engine.kernel import make_kernel
 from quadjax.engine.runner import run_sweep
 from quadjax.simulation.divergence import DIVERGENCE_REASONS
@@ -119,8 +120,8 @@ def test_chunk_size_does_not_change_results(reference, study_file, tmp_path, chu
 def test_sub_batches_do_not_change_results(study_file):
     study = load_study(study_file)
     index = np.arange(8)
-    chunk_runner = runner._ChunkRunner(study, jax.local_devices()[:1], 8, spmd=False)
-    inputs = chunk_runner.inputs(index // study.config.n_seeds, index % study.config.n_seeds)
+    evaluator = TrajectoryEvaluator(study, jax.local_devices()[:1], 8)
+    inputs = evaluator.inputs(index // study.config.n_seeds, index % study.config.n_seeds)
     whole = jax.device_get(make_kernel(study)(*inputs))
     in_threes = jax.device_get(make_kernel(study, sub_batch=3)(*inputs))  # 3 + 3 + 2 (+1 pad)
     for name in whole:

@@ -5,6 +5,7 @@ import pytest
 
 import quadjax
 from quadjax.analysis.cells import SelectionError, cell_table, select
+from quadjax.config.choices import choice_names
 from quadjax.config.files import ConfigError
 from quadjax.config.study import load_study
 from quadjax.engine.runner import run_sweep
@@ -33,7 +34,8 @@ def test_variant_dimension_labels_and_grid():
     assert [d.name for d in s.dimensions] == ["variant", "sensor.noise_std"]
     labels = list(s.dimensions[0].values["variant"])
     assert labels == ["paper", "controller.kind=integral,controller.k_xi=12.0"]
-    assert [sc.spec().controller for sc in s.scenarios] == ["smc", "smc", "integral", "integral"]
+    kinds = [choice_names(sc.spec())["controller.kind"] for sc in s.scenarios]
+    assert kinds == ["smc", "smc", "integral", "integral"]
     assert s.scenarios[2].controller.k_xi == 12.0 and s.scenarios[0].controller.k_xi == 10.0
 
 

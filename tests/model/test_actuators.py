@@ -15,7 +15,9 @@ from scipy.integrate import solve_ivp
 
 import quadjax
 from quadjax.model import plant as pl
-from quadjax.simulation import closed_loop as cl
+from quadjax.model.plant import measured_output
+from quadjax.simulation import loop as cl
+from quadjax.simulation.spec import FieldArgs
 
 from ..helpers import config, random_states
 
@@ -121,13 +123,13 @@ def fields():
 
     @jax.jit
     def evaluate(states, params):
-        y = cl.measured_output(X)
+        y = measured_output(X)
         noise = jnp.zeros(4)
         spec = cfgs["ideal"].spec()
         command = cl.control(T_FIELD, states["ideal"], params["ideal"], spec, y)[0].u
         derivatives = {
             name: cl.closed_loop_vector_field(
-                T_FIELD, states[name], (params[name], y, noise, cfg.spec())
+                T_FIELD, states[name], FieldArgs(params[name], y, noise, None), cfg.spec()
             )
             for name, cfg in cfgs.items()
         }
@@ -213,7 +215,7 @@ def test_drag_free_coast_decays_exponentially():
     cfg = config("plant.aerodynamics=linear", "plant.drag=0.25")
     p = cfg.params().plant
     D, m = 0.25, float(p.m)
-    drag = cfg.spec().aerodynamic_model.drag_coefficient(p)
+    drag = cfg.spec().aerodynamics.drag_coefficient(p)
     u = jnp.array([m * float(p.g), 0.0, 0.0, 0.0])
     v0 = np.array([1.5, -0.7, 0.4])
     X0 = jnp.zeros(12).at[3:6].set(v0)
@@ -279,7 +281,7 @@ def test_actuator_keys_are_validated():
         config("model.omega_max=900")  # the observer and controller know no rotor limits
     with pytest.raises(quadjax.ConfigError, match="plant.actuators"):
         config("plant.actuators=perfect")
-    assert config("plant.actuators=lagged").spec().actuator_model.has_rotor_states
+    assert config("plant.actuators=lagged").spec().actuators.has_rotor_states
 
 
 def test_inconsistent_actuator_settings_get_one_line():

@@ -9,7 +9,8 @@ import pytest
 
 from quadjax.model import controller as ct
 from quadjax.model.plant import attitude_of
-from quadjax.simulation import closed_loop as cl
+from quadjax.simulation import loop as cl
+from quadjax.simulation.spec import ClosedLoopState, FieldArgs
 
 from ..helpers import config, random_states, run
 
@@ -120,41 +121,46 @@ def test_hurwitz_check(lambdas, hurwitz):
     assert bool(np.all(roots.real < 0)) == hurwitz
 
 
+SWITCHING = {"sign": ct.Sign(), "sat": ct.Saturation(), "tanh": ct.Tanh()}
+
+
 def test_switching_functions():
     s = jnp.array([-2.0, -0.01, 0.0, 0.03, 5.0])
-    np.testing.assert_allclose(ct.switching_function(s, 10.0, "sign"), [-1, -1, 0, 1, 1])
-    np.testing.assert_allclose(ct.switching_function(s, 10.0, "sat"), [-1, -0.1, 0, 0.3, 1])
-    np.testing.assert_allclose(ct.switching_function(s, 10.0, "tanh"), np.tanh(10 * np.asarray(s)))
+    np.testing.assert_allclose(ct.Sign()(s, 10.0), [-1, -1, 0, 1, 1])
+    np.testing.assert_allclose(ct.Saturation()(s, 10.0), [-1, -0.1, 0, 0.3, 1])
+    np.testing.assert_allclose(ct.Tanh()(s, 10.0), np.tanh(10 * np.asarray(s)))
 
 
 @pytest.mark.parametrize("reference", ["setpoint", "helix", "figure8"])
 @pytest.mark.parametrize("switching", ["tanh", "sat"])
 def test_sliding_dynamics_with_true_states(reference, switching):
     """With X known and model = plant, d sigma/dt = -k sw(sigma) exactly (errata e, f)."""
-    spec = dataclasses.replace(
-        config(f"reference.kind={reference}").spec(), feedback="state", switching=switching
-    )
-    scenario = config(f"reference.kind={reference}").params()
+    cfg = config(
+        f"reference.kind={reference}", "controller.feedback=state",
+        f"controller.switching={switching}",
+    )  # fmt: skip
+    spec, scenario = cfg.spec(), cfg.params()
     X, thrust, _ = random_augmented(4, 100)
     times = jnp.linspace(0.0, 7.0, 100)
     k = jnp.array([10.0, 10.0, 10.0, 10.0])
 
     def sigma_of(t, X, thrust):
-        state = cl.ClosedLoopState(
+        state = ClosedLoopState(
             X=X, observer=cl.initial_state(scenario, spec).observer, thrust=thrust
         )
         return cl.control(t, state, scenario, spec)[0].sigma
 
     def check(t, X, thrust):
-        state = cl.ClosedLoopState(
+        state = ClosedLoopState(
             X=X, observer=cl.initial_state(scenario, spec).observer, thrust=thrust
         )
-        rhs = cl.closed_loop_vector_field(t, state, (scenario, jnp.zeros(4), jnp.zeros(4), spec))
+        args = FieldArgs(scenario, jnp.zeros(4), jnp.zeros(4), None)
+        rhs = cl.closed_loop_vector_field(t, state, args, spec)
         sigma, sigma_dot = jax.jvp(sigma_of, (t, X, thrust), (1.0, rhs.X, rhs.thrust))
         return sigma, sigma_dot
 
     sigma, sigma_dot = jax.vmap(check)(times, X, thrust)
-    expected = -k[None] * ct.switching_function(sigma, scenario.controller.k0, switching)
+    expected = -k[None] * SWITCHING[switching](sigma, scenario.controller.k0)
     np.testing.assert_allclose(sigma_dot, expected, rtol=1e-8, atol=1e-8)
 
 
@@ -167,18 +173,14 @@ def test_state_feedback_tracking_converges():
 
 
 def test_a_new_switching_law_is_one_class():
-    """A subclass with a name is registered and selectable: here a copy of sat, under test."""
+    """A new law is one class, passed in as an instance: the loop runs it without knowing it
+    (here a copy of sat, under test, gives sat's trajectory bit for bit)."""
 
     class SaturationCopy(ct.AbstractSwitching):
-        name = "sat_copy_under_test"
-
         def __call__(self, sigma, k0):
             return jnp.clip(k0 * sigma, -1.0, 1.0)
 
-    try:
-        assert ct.SWITCHING_LAWS["sat_copy_under_test"] is SaturationCopy
-        cfg = config("controller.switching=sat", "sim.t_final=1", "metrics.transient=0.5")
-        copy = run(cfg, switching="sat_copy_under_test").final_state.X
-        np.testing.assert_array_equal(copy, run(cfg).final_state.X)
-    finally:
-        del ct.SWITCHING_LAWS["sat_copy_under_test"]
+    cfg = config("controller.switching=sat", "sim.t_final=1", "metrics.transient=0.5")
+    controller = dataclasses.replace(cfg.spec().controller, switching=SaturationCopy())
+    copy = run(cfg, controller=controller).final_state.X
+    np.testing.assert_array_equal(copy, run(cfg).final_state.X)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from quadjax.model.reference import reference_derivatives
+from quadjax.model.reference import FigureEight, Helix, SetPoint, reference_derivatives
 
 from ..helpers import config
 
@@ -15,7 +15,7 @@ def params(kind):
 
 
 def test_setpoint_derivatives_vanish():
-    xi, psi = reference_derivatives(jnp.asarray(1.7), params("setpoint"), "setpoint")
+    xi, psi = reference_derivatives(jnp.asarray(1.7), params("setpoint"), SetPoint())
     np.testing.assert_allclose(xi[0], [2, 2, 3])
     np.testing.assert_allclose(xi[1:], 0.0, atol=0)
     np.testing.assert_allclose(psi, [np.pi / 4, 0, 0], atol=0)
@@ -25,7 +25,7 @@ def test_setpoint_derivatives_vanish():
 def test_helix_derivatives_match_closed_form(t):
     p = params("helix")
     r, w, vz = float(p.radius), float(p.angular_rate), float(p.climb_rate)
-    xi, psi = reference_derivatives(jnp.asarray(t), p, "helix")
+    xi, psi = reference_derivatives(jnp.asarray(t), p, Helix())
     for n in range(5):
         # d^n/dt^n of r cos(wt), r sin(wt): rotate the phase by n quarter turns.
         phase = w * t + n * np.pi / 2
@@ -40,8 +40,8 @@ def test_helix_derivatives_match_closed_form(t):
 
 def test_figure8_fourth_derivative_by_finite_differences():
     p = params("figure8")
-    third = jax.jit(lambda s: reference_derivatives(s, p, "figure8")[0][3])
-    fourth = reference_derivatives(jnp.asarray(1.3), p, "figure8")[0][4]
+    third = jax.jit(lambda s: reference_derivatives(s, p, FigureEight())[0][3])
+    fourth = reference_derivatives(jnp.asarray(1.3), p, FigureEight())[0][4]
     h = 1e-5
     fd = (third(jnp.asarray(1.3 + h)) - third(jnp.asarray(1.3 - h))) / (2 * h)
     np.testing.assert_allclose(fourth, fd, rtol=1e-6, atol=1e-8)

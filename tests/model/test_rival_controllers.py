@@ -1,7 +1,5 @@
 """Rival sliding-mode laws (controller.kind): super-twisting and integral surfaces."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,7 +7,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from quadjax.model import controller as ct
-from quadjax.simulation import closed_loop as cl
+from quadjax.simulation import loop as cl
+from quadjax.simulation.spec import ClosedLoopState, FieldArgs
 
 from ..helpers import config, run
 from .test_controller import random_augmented
@@ -22,21 +21,25 @@ def sliding_rates(kind, switching, reference="setpoint", seed=5, n=60):
     """sigma, d sigma/dt and the law's states and their derivative at random states, with true
     states and model = plant; the derivative of sigma is taken by forward autodiff along the
     closed loop's vector field."""
-    cfg = config(f"reference.kind={reference}", f"controller.kind={kind}")
-    spec = dataclasses.replace(cfg.spec(), feedback="state", switching=switching)
-    scenario = cfg.params()
+    cfg = config(
+        f"reference.kind={reference}", f"controller.kind={kind}", "controller.feedback=state",
+        f"controller.switching={switching}",
+    )  # fmt: skip
+    spec, scenario = cfg.spec(), cfg.params()
     X, thrust, _ = random_augmented(seed, n)
     internal = jnp.asarray(np.random.default_rng(seed).uniform(-2, 2, (n, 4)))
     times = jnp.linspace(0.0, 7.0, n)
     observer = cl.initial_state(scenario, spec).observer
 
     def sigma_of(t, X, thrust, internal):
-        state = cl.ClosedLoopState(X=X, observer=observer, thrust=thrust, controller=internal)
+        state = ClosedLoopState(X=X, observer=observer, thrust=thrust, controller=internal)
         return cl.control(t, state, scenario, spec)[0].sigma
 
     def one(t, X, thrust, internal):
-        state = cl.ClosedLoopState(X=X, observer=observer, thrust=thrust, controller=internal)
-        rhs = cl.closed_loop_vector_field(t, state, (scenario, jnp.zeros(4), jnp.zeros(4), spec))
+        state = ClosedLoopState(X=X, observer=observer, thrust=thrust, controller=internal)
+        rhs = cl.closed_loop_vector_field(
+            t, state, FieldArgs(scenario, jnp.zeros(4), jnp.zeros(4), None), spec
+        )
         tangents = (1.0, rhs.X, rhs.thrust, rhs.controller)
         sigma, sigma_dot = jax.jvp(sigma_of, (t, X, thrust, internal), tangents)
         return sigma, sigma_dot, rhs.controller

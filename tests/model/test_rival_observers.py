@@ -14,7 +14,7 @@ from quadjax.model import coordinates as co
 from quadjax.model import kalman as kf
 from quadjax.model import observer as ob
 from quadjax.model.plant import OUTPUT_INDICES, plant_vector_field
-from quadjax.simulation.solvers import SOLVERS, fixed_step_solve
+from quadjax.simulation.solvers import RK4, fixed_step_solve
 
 from ..helpers import config, random_inputs, random_states, run, tree_allclose
 
@@ -118,7 +118,7 @@ def test_high_gain_error_decays_at_the_rate_theta_near_hover():
             )
 
         def sample_period(state, _):
-            solver = SOLVERS["rk4"].fixed_step_solver()
+            solver = RK4().fixed_step_solver()
             state = fixed_step_solve(solver, field, state, None, 0.1, 40)
             return state, jnp.linalg.norm(state[1].Z_hat - co.to_canonical(state[0]))
 
@@ -162,9 +162,7 @@ def test_ekf_at_hover_is_the_kalman_bucy_filter_and_reaches_the_algebraic_riccat
         def field(t, state, args):
             return ekf.vector_field(state, u, y, gains, MODEL)
 
-        return fixed_step_solve(
-            SOLVERS["rk4"].fixed_step_solver(), field, state, None, 40.0, 20_000
-        )
+        return fixed_step_solve(RK4().fixed_step_solver(), field, state, None, 40.0, 20_000)
 
     final = final_state(ekf.initial_state(jnp.zeros(12), gains))
     np.testing.assert_allclose(final.X_hat, 0.0, atol=1e-12)
@@ -209,7 +207,7 @@ def test_vector_field_on_a_trailing_batch_equals_each_lane(kind):
     """Lanes in trailing axes with their own states, inputs, gains and models give what each
     lane gives alone."""
     n, rng = 4, np.random.default_rng(9)
-    observer = ob.AbstractObserver.named(kind)
+    observer = config(f"observer.kind={kind}").spec().observer
     params = config().params()
 
     def vary(leaf):  # each lane's numbers scaled by its own factor in [0.8, 1.2]
@@ -277,8 +275,8 @@ def test_ekf_noise_free_estimation_error_decays_exponentially():
 def test_theorem1_refuses_other_observers():
     """Theorem 1 is the paper's observer's: other observers get a one-line refusal, not a crash."""
     with pytest.raises(NotApplicable, match="observer.kind: ekf"):
-        require_paper_observer("ekf")
-    require_paper_observer("riccati")
+        require_paper_observer(kf.ExtendedKalmanFilter())
+    require_paper_observer(ob.RiccatiObserver())
     state = kf.ExtendedKalmanFilter().initial_state(jnp.zeros(12), config().params().observer)
     with pytest.raises(NotApplicable, match="KalmanState"):
         certificate({"observer": state}, config().params())

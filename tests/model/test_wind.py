@@ -13,7 +13,7 @@ from scipy import signal
 import quadjax
 from quadjax.model import plant as pl
 from quadjax.model import wind
-from quadjax.simulation import closed_loop as cl
+from quadjax.simulation import loop as cl
 
 from ..helpers import config, run
 

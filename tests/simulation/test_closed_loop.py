@@ -13,18 +13,22 @@ import numpy as np
 import pytest
 
 from quadjax.model.coordinates import to_canonical
-from quadjax.simulation import closed_loop as cl
+from quadjax.simulation import adjoint
+from quadjax.simulation import loop as cl
 from quadjax.simulation.divergence import (
     DIVERGENCE_CHECKS,
     DIVERGENCE_REASONS,
     divergence_reason,
 )
+from quadjax.simulation.spec import FieldArgs
 
 from ..helpers import config, random_inputs, random_states, run, tree_allclose
 
 
 def final_position(cfg, solver, dt, seed=0):
-    return np.asarray(run(cfg, seed=seed, solver=solver, dt=dt).final_state.X[:3])
+    return np.asarray(
+        run(cfg.replace({"sim.solver": solver, "sim.dt": dt}), seed=seed).final_state.X[:3]
+    )
 
 
 ORDER_TEST = ("sim.t_final=0.5", "metrics.transient=0.2")
@@ -86,7 +90,9 @@ def test_vector_field_on_a_trailing_batch_equals_each_trajectory():
     @jax.jit
     def field(state, scenario, held, noise):
         with jax.numpy_rank_promotion("allow"):  # a batch of scalars times a batch of vectors
-            return cl.closed_loop_vector_field(t, state, (scenario, held, noise, spec))
+            return cl.closed_loop_vector_field(
+                t, state, FieldArgs(scenario, held, noise, None), spec
+            )
 
     batched = field(lanes_last(states), lanes_last(scenarios), held.T, noise.T)
     for i in range(n):
@@ -219,17 +225,17 @@ GRADIENT_TEST = ("sim.t_final=1.0", "metrics.transient=0.5")
 GRADIENT_SCENARIO = config(*GRADIENT_TEST)
 GRADIENT_PARAMS = GRADIENT_SCENARIO.params()
 GRADIENT_AT = jnp.asarray([2.0, 10.0])
-GRADIENT_PROGRAMS = {  # SimSpec changes of each program
-    "checkpointed": {},
-    "stage loop": {"stage_loop": True},
-    "kept stage inputs": {"keep_stage_inputs": True},
-    "kept stage inputs, 32-bit": {"keep_stage_inputs": True, "adjoint_dtype": "float32"},
+GRADIENT_PROGRAMS = {  # the adjoint of each program
+    "checkpointed": adjoint.RecomputePeriods(),
+    "stage loop": adjoint.RecomputePeriods(stage_loop=True),
+    "kept stage inputs": adjoint.KeepStageInputs(),
+    "kept stage inputs, 32-bit": adjoint.KeepStageInputs(dtype="float32"),
 }
 shares_gradients = pytest.mark.xdist_group("closed-loop-gradients")
 
 
 def gradient_spec(program):
-    return dataclasses.replace(GRADIENT_SCENARIO.spec(), **GRADIENT_PROGRAMS[program])
+    return dataclasses.replace(GRADIENT_SCENARIO.spec(), adjoint=GRADIENT_PROGRAMS[program])
 
 
 def position_cost(gains, spec):
@@ -284,7 +290,8 @@ def test_keeping_stage_inputs_runs_and_differentiates_the_paper_loop():
     transposed from them) runs the paper's loop to rounding, and gives the gradient that
     autodiff through the checkpointed loop gives."""
     kept = gradient_spec("kept stage inputs")
-    assert cl.keeps_stage_inputs(kept) and not cl.keeps_stage_inputs(gradient_spec("checkpointed"))
+    assert kept.adjoint.applies(kept)
+    assert not kept.adjoint.applies(dataclasses.replace(kept, save_trajectory=True))
     a, b = paper_run("checkpointed"), paper_run("kept stage inputs")
     assert tree_allclose(a.metrics, b.metrics, rtol=1e-11, atol=1e-14)
     assert tree_allclose(a.final_state, b.final_state, rtol=1e-11, atol=1e-13)
@@ -295,7 +302,7 @@ def test_keeping_stage_inputs_runs_and_differentiates_the_paper_loop():
 
 @shares_gradients
 def test_a_32_bit_reverse_pass_differentiates_the_64_bit_loop():
-    """With ``adjoint_dtype`` the forward pass is the 64-bit loop, bit for bit, and the gradient,
+    """With a 32-bit ``KeepStageInputs`` the forward pass is the 64-bit loop, bit for bit, and the gradient,
     transposed in 32 bits from the kept stage inputs, stays within the 32-bit rounding of the
     64-bit gradient, and off it (RK4, the paper's loop over 1 s)."""
     value64, grad64 = paper_gradient("kept stage inputs")
@@ -315,12 +322,12 @@ def test_a_32_bit_loop_stays_32_bit_with_x64_on(design):
     """No constant of the model promotes a 32-bit loop to 64 bits (what a 32-bit reverse pass
     needs; a promotion would also change the loop's carry type, which scan refuses)."""
     cfg = config(*filter(None, [design]))
-    to_32 = functools.partial(cl._floats_as, dtype=jnp.float32)
+    to_32 = functools.partial(adjoint._floats_as, dtype=jnp.float32)
     params = broadcast(to_32(cfg.params()), 2)
     keys = jax.random.split(jax.random.key(0), 2)
     for spec in (
         cfg.spec(),
-        dataclasses.replace(cfg.spec(), stage_loop=True, keep_stage_inputs=True),
+        dataclasses.replace(cfg.spec(), adjoint=adjoint.KeepStageInputs()),
     ):
         out = jax.eval_shape(functools.partial(cl.simulate_batch, spec=spec), params, keys)
         floats = {a.dtype for a in jax.tree.leaves(out) if jnp.issubdtype(a.dtype, jnp.floating)}
@@ -330,7 +337,7 @@ def test_a_32_bit_loop_stays_32_bit_with_x64_on(design):
 def test_state_feedback_differs_from_output_feedback():
     cfg = config("sim.t_final=3", "metrics.transient=1")
     out = run(cfg)
-    state = run(cfg, feedback="state")
+    state = run(cfg.replace({"controller.feedback": "state"}))
     assert not tree_allclose(out.final_state.X, state.final_state.X, rtol=1e-3)
 
 
@@ -344,13 +351,14 @@ def test_sample_and_hold_sensor_converges_noise_free():
 def test_adaptive_steps_reach_the_reference():
     cfg = config(*ORDER_TEST)
     reference = order_test_reference()  # 8th order at dt = 0.01/128: ~1e-13 m off
-    adaptive = run(cfg, solver="tsit5", rtol=1e-8, atol=1e-10).final_state.X[:3]
+    adaptive = run(cfg.replace({"sim.solver": "tsit5", "sim.rtol": 1e-8, "sim.atol": 1e-10}))
+    adaptive = adaptive.final_state.X[:3]
     np.testing.assert_allclose(adaptive, reference, atol=1e-7)
 
 
 def test_32_and_64_bit_runs_see_the_same_noise():
     code = (
-        "import jax, numpy as np, quadjax; from quadjax.simulation import closed_loop as cl; "
+        "import jax, numpy as np, quadjax; from quadjax.simulation import loop as cl; "
         "print(repr(np.asarray(cl.sensor_noise(jax.random.key(3), 0.2, 5, jax.numpy.float32)"
         ".astype(np.float64)).tolist()))"
     )

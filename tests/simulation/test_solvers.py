@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from quadjax.config.choices import CHOICES
 from quadjax.simulation.solvers import (
-    RK4,
-    SOLVERS,
+    RK4_TABLEAU,
     Tableau,
     UnrolledERK,
     fixed_step_solve,
@@ -28,6 +28,7 @@ def field(t, y, args):
 
 
 Y0 = jnp.array([1.0, -0.5])
+SOLVERS = {name: cls() for name, cls in CHOICES["sim.solver"].options.items()}  # sim.solver's
 
 
 @pytest.mark.parametrize("name", ["heun", "bosh3", "tsit5", "dopri5", "dopri8"])
@@ -59,7 +60,7 @@ def test_first_same_as_last_matches_diffrax():
     for name, choice in SOLVERS.items():
         if choice.adaptive is not None:
             assert choice.tableau.fsal == choice.adaptive.tableau.fsal, name
-    assert not RK4.fsal
+    assert not RK4_TABLEAU.fsal
 
 
 @pytest.mark.parametrize("name", list(SOLVERS))
@@ -103,10 +104,14 @@ def kept_stages_solve(tableau, field, y0, args, t1, n):
 
 SOLVES = {
     "unrolled": lambda field, y0, args, t1, n: fixed_step_solve(
-        UnrolledERK(RK4, 4), field, y0, args, t1, n
+        UnrolledERK(RK4_TABLEAU, 4), field, y0, args, t1, n
     ),
-    "stage_loop": lambda field, y0, args, t1, n: stage_loop_solve(RK4, field, y0, args, t1, n),
-    "kept_stages": lambda field, y0, args, t1, n: kept_stages_solve(RK4, field, y0, args, t1, n),
+    "stage_loop": lambda field, y0, args, t1, n: stage_loop_solve(
+        RK4_TABLEAU, field, y0, args, t1, n
+    ),
+    "kept_stages": lambda field, y0, args, t1, n: kept_stages_solve(
+        RK4_TABLEAU, field, y0, args, t1, n
+    ),
 }
 
 

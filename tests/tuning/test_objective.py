@@ -6,8 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from quadjax.model.controller import Sign, Tanh
 from quadjax.tuning.config import load_tuning
 from quadjax.tuning.objective import (
+    ADJOINTS,
     Cost,
     Stream,
     aggregate,
@@ -61,7 +63,8 @@ def test_sign_and_sat_are_smoothed_for_the_gradient_only():
         {**SMALL, "scenario": {**SMALL["scenario"], "controller.switching": "sign"}}
     )
     spec = tuning.scenario.spec()
-    assert gradient_spec(spec).switching == "tanh" and spec.switching == "sign"
+    assert isinstance(gradient_spec(spec).controller.switching, Tanh)
+    assert isinstance(spec.controller.switching, Sign)
     tanh = load_tuning(SMALL).scenario.spec()
     assert gradient_spec(tanh) is tanh
 
@@ -98,7 +101,7 @@ def test_the_gradient_matches_central_differences(problem, central_differences, 
     """The program `quadjax tune` runs: kept, with its XLA options."""
     stream, static, z, seeds = problem
     expected_value, expected = central_differences
-    gradient_program = kept(value_and_gradient, **static, mode=mode, adjoint_precision=bits)
+    gradient_program = kept(value_and_gradient, **static, mode=mode, adjoint=ADJOINTS[bits])
     got_value, gradient, out = gradient_program(z, seeds, stream)
     assert float(got_value) == pytest.approx(expected_value, rel=1e-12)
     assert not bool(np.any(out["diverged"]))
@@ -115,7 +118,7 @@ def test_evaluation_equals_the_objective_per_trajectory(problem):
     stream, static, z, seeds = problem
     costs, _ = evaluate(jnp.broadcast_to(z, (4, z.shape[0])), seeds, stream, **static)
     value, _, _ = value_and_gradient(
-        z, seeds, stream, **static, mode="forward", adjoint_precision=64
+        z, seeds, stream, **static, mode="forward", adjoint=ADJOINTS[64]
     )
     assert float(jnp.mean(costs)) == pytest.approx(float(value), rel=1e-12)
 

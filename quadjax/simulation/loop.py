@@ -1,0 +1,406 @@
+r"""The observer-based closed loop (paper section 5, eq. 25) as one compiled solve.
+
+Time is cut at the sensor samples $t_k = k/f_s$. Over each sample period the measurement noise
+$n_k$ is held, and the plant, the observer with its Riccati gain and the controller's dynamic
+extension are integrated together with fixed steps ``dt`` that divide the period (the whole
+batch at once, by :func:`quadjax.simulation.solvers.fixed_step_solve`), or adaptively within the
+period (diffrax's ``diffeqsolve``, each trajectory choosing its steps). The noise never changes
+inside a solver step, so results do not depend on the step. At each sample the loop records what
+it needs (metrics, optionally the trajectory) and checks for divergence: a diverged trajectory is
+frozen at its last good state, flagged with its reason and time, and never produces a NaN that
+reaches another trajectory.
+
+Everything numeric (gains, parameters, initial conditions, noise key) is a traced argument;
+only the :class:`~quadjax.simulation.spec.SimSpec` is static, so a study compiles once. The
+loop never names a design: it calls the instances the spec holds.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
+
+from ..model.controller import sliding_mode_control, tracking_errors
+from ..model.linalg import rows
+from ..model.plant import Disturbance, measured_output, plant_vector_field
+from ..model.reference import reference_derivatives
+from ..model.wind import gust_sequence
+from . import metrics as metrics_lib
+from .adjoint import PeriodParts
+from .divergence import divergence_reason, thrust_floor
+from .solvers import fixed_step_solve, stage_loop_solve
+from .spec import ClosedLoopParams, ClosedLoopState, FieldArgs, PeriodInputs, SimSpec
+
+
+def initial_state(params: ClosedLoopParams, spec: SimSpec) -> ClosedLoopState:
+    """$X(0)$, the observer's initial state for $\\hat X_0$ (for the paper's:
+    $\\hat{\\mathcal Z}(0) = \\Phi(\\hat X_0)$, $P(0) = S_0^{-1} I$),
+    $(u_1, \\dot u_1)(0) = (m g, 0)$ (the model's hover), the sliding law's own states for
+    the tracking errors the controller sees at t = 0, and the rotor speeds of lagged actuators
+    (those the model's hover thrust commands)."""
+    model = params.model
+    state = ClosedLoopState(
+        X=params.X0,
+        observer=spec.observer.initial_state(params.X_hat0, params.observer),
+        thrust=jnp.stack([model.m * model.g, jnp.zeros_like(model.m)]),
+        rotors=spec.actuators.initial_rotor_speeds(params.plant, model),
+    )
+    if not spec.controller.has_internal_state:
+        return state
+    xi_ref, psi_ref = reference_derivatives(0.0, params.reference, spec.reference)
+    X, att = spec.feedback.controller_input(state, spec.observer)
+    u1, u1_dot = rows(state.thrust)
+    errors = tracking_errors(X, att, u1, u1_dot, xi_ref, psi_ref, model)
+    return ClosedLoopState(
+        X=state.X,
+        observer=state.observer,
+        thrust=state.thrust,
+        controller=spec.controller.initial_internal_state(*errors, params.controller),
+        rotors=state.rotors,
+    )
+
+
+def control(t, state: ClosedLoopState, params: ClosedLoopParams, spec: SimSpec, y=None):
+    """Reference at t and the controller's output for the current state and measurement ``y``
+    (None: the integral surfaces integrate the error of the state the controller acts on)."""
+    xi_ref, psi_ref = reference_derivatives(t, params.reference, spec.reference)
+    output_error = None
+    if y is not None and spec.controller.has_internal_state:
+        tracked = rows(spec.feedback.tracked_output(state, y))
+        output_error = jnp.stack(
+            [*(a - b for a, b in zip(tracked[:3], rows(xi_ref[0]))), tracked[3] - psi_ref[0]]
+        )
+    # Divisions by u1 are kept finite; a thrust under the floor is flagged at the next sample.
+    u1, u1_dot = rows(state.thrust)
+    thrust = jnp.stack([jnp.maximum(u1, thrust_floor(params)), u1_dot])
+    out = sliding_mode_control(
+        *spec.feedback.controller_input(state, spec.observer),
+        thrust,
+        xi_ref,
+        psi_ref,
+        params.controller,
+        params.model,
+        spec.controller,
+        state.controller,
+        output_error,
+    )
+    return out, xi_ref, psi_ref
+
+
+def closed_loop_vector_field(t, state: ClosedLoopState, args: FieldArgs, spec: SimSpec):
+    r"""The augmented system of eq. (25) plus the dynamic extension (9), with a held measurement.
+
+    ``args`` (:class:`~quadjax.simulation.spec.FieldArgs`) holds the parameters, the held
+    measurement, the period's noise and the gust velocity held over the period
+    (:mod:`quadjax.model.wind`; None where the aerodynamics feel no wind); the observer sees
+    $Y(t) + n_k$ (or the held $Y(t_k) + n_k$ with ``sample_and_hold``). The observer and the
+    controller use the commanded $u$; the vehicle receives what ``spec.actuators`` delivers of
+    it, and the aerodynamic force of ``spec.aerodynamics`` (in the gust).
+    """
+    params = args.params
+    X = rows(state.X)
+    y = args.held_output if spec.sample_and_hold else measured_output(X) + args.noise
+    out, _, _ = control(t, state, params, spec, y)
+    actuators, plant = spec.actuators, params.plant
+    delivered = actuators.delivered_inputs(out.u, state.rotors, plant, params.model)
+    drag = spec.aerodynamics.drag_coefficient(plant)
+    return ClosedLoopState(
+        X=plant_vector_field(X, delivered, plant, params.disturbance, drag, args.gust),
+        observer=spec.observer.vector_field(
+            state.observer, out.u, y, params.observer, params.model
+        ),
+        thrust=jnp.stack([rows(state.thrust)[1], out.u1_ddot]),
+        controller=out.internal_dot,
+        rotors=actuators.rotor_acceleration(out.u, state.rotors, plant, params.model),
+    )
+
+
+def lanes(fn):
+    """``fn`` of one trajectory, applied to a batch held in the last axis of every array.
+
+    The whole loop keeps the batch in the last (contiguous) axis, so that each scalar of the
+    model is one contiguous vector and XLA's loops over it vectorise. The vector field, where
+    the time goes, is called on the batch directly (the model's functions broadcast over
+    trailing axes); ``vmap`` there would move the batch to the front of every stacked vector
+    and fill the loop with transposes (docs/performance.md).
+    """
+    return jax.vmap(fn, in_axes=-1, out_axes=-1)
+
+
+def period_field(t0, spec: SimSpec):
+    """The closed loop's vector field over the sample period from ``t0``, in the period's own
+    time tau, ``field(tau, state, args)`` with ``args`` a
+    :class:`~quadjax.simulation.spec.FieldArgs`."""
+
+    def field(tau, y, args):
+        return closed_loop_vector_field(t0 + tau, y, args, spec)
+
+    return field
+
+
+def integrate_period(state, inputs: PeriodInputs, params, held_output, spec: SimSpec,
+                     stage_loop: bool = False):  # fmt: skip
+    """Integrate a batch (in the last axis) over one sample period; returns (state, solver_ok).
+
+    The period is integrated in its own time tau = t - t_k in [0, period], so that the step grid
+    is the same exact ``substeps`` steps in every period. ``stage_loop``: fixed steps of a chain
+    tableau run their stages in a loop (the adjoint chooses it).
+    """
+    solver = spec.solver
+    field = period_field(inputs.k * spec.period, spec)
+    args = FieldArgs(params, held_output, inputs.noise, inputs.gust)
+    if spec.rtol is None:
+        # Fixed steps: one solve of the whole batch, the model's functions taking the batch as
+        # their trailing axis (see the package docstring); that convention broadcasts a batch
+        # of scalars against a batch of vectors, whatever the caller's rank-promotion setting.
+        with jax.numpy_rank_promotion("allow"):
+            if stage_loop and solver.tableau.chain:
+                final = stage_loop_solve(
+                    solver.tableau, field, state, args, spec.period, spec.substeps
+                )
+            else:
+                final = fixed_step_solve(
+                    solver.fixed_step_solver(), field, state, args, spec.period, spec.substeps
+                )
+        return final, jnp.ones(held_output.shape[-1:], bool)
+    if solver.adaptive is None:
+        raise ValueError(f"{type(solver).__name__} has no error estimate for adaptive steps")
+
+    def solve_one(y0, args_one):  # each trajectory chooses its own steps
+        solution = diffrax.diffeqsolve(
+            diffrax.ODETerm(field),
+            solver.adaptive(),
+            t0=0.0,
+            t1=spec.period,
+            dt0=spec.period / spec.substeps,
+            y0=y0,
+            args=args_one,
+            saveat=diffrax.SaveAt(t1=True),
+            stepsize_controller=diffrax.PIDController(rtol=spec.rtol, atol=spec.atol),
+            max_steps=4096,
+            throw=False,
+        )
+        final = jax.tree.map(lambda leaf: leaf[-1], solution.ys)
+        return final, solution.result == diffrax.RESULTS.successful
+
+    return lanes(solve_one)(state, args)
+
+
+class SimulationResult(eqx.Module):
+    metrics: dict[str, Array]  # metrics, survival metrics and divergence flags, per trajectory
+    final_state: ClosedLoopState  # state at t_final (the last good state if diverged)
+    trajectory: dict[str, Array] | None  # per-sample records when spec.save_trajectory
+
+
+class LoopCarry(eqx.Module):
+    """What the loop over sensor samples carries for one trajectory."""
+
+    state: ClosedLoopState  # integrated state (frozen at its last value once diverged)
+    alive: Bool[Array, ""]  # not diverged yet
+    reason: Int[Array, ""]  # index into DIVERGENCE_REASONS (0 while alive)
+    divergence_time: Float[Array, ""]  # NaN while alive
+    solver_ok: Bool[Array, ""]  # the last period's solve succeeded
+    metrics: metrics_lib.MetricAccumulator
+
+
+def sample_step(carry: LoopCarry, t, noise_k, params: ClosedLoopParams, state0, spec: SimSpec):
+    """At t_k for one trajectory: check, measure and record; return the state to integrate from."""
+    state = carry.state
+    held_output = measured_output(state.X) + noise_k
+    new_reason = divergence_reason(state, carry.solver_ok, params, spec)
+    just_diverged = carry.alive & (new_reason > 0)
+    alive = carry.alive & ~just_diverged
+    # A diverged trajectory continues from its initial state, masked out, so that no NaN
+    # or inf enters the computation (nor its gradient).
+    safe_state = jax.tree.map(lambda a, b: jnp.where(alive, a, b), state, state0)
+    out, xi_ref, psi_ref = control(t, safe_state, params, spec)
+    X_hat = spec.observer.estimate(safe_state.observer)[0]
+    saturated = spec.actuators.saturated(out.u, params.plant, params.model)
+    sample = metrics_lib.Sample(
+        t=t, X=safe_state.X, X_hat=X_hat, u=out.u,
+        xi_ref=xi_ref[0], psi_ref=psi_ref[0], hover_thrust=params.model.m * params.model.g,
+        saturated=saturated,
+    )  # fmt: skip
+    new_acc = metrics_lib.update(carry.metrics, sample, params.metrics, spec.period)
+    carry = LoopCarry(
+        state=state,
+        alive=alive,
+        reason=jnp.where(just_diverged, new_reason, carry.reason),
+        divergence_time=jnp.where(just_diverged, t, carry.divergence_time),
+        solver_ok=carry.solver_ok,
+        metrics=jax.tree.map(lambda a, b: jnp.where(alive, a, b), new_acc, carry.metrics),
+    )
+    record = None
+    if spec.save_trajectory:
+        nan = jnp.asarray(jnp.nan, X_hat.dtype)
+        record = jax.tree.map(
+            lambda v: jnp.where(alive, v, nan),
+            {
+                "X": safe_state.X,
+                "X_hat": X_hat,
+                "u": out.u,
+                # what the vehicle receives of u (u itself with ideal actuators)
+                "u_delivered": spec.actuators.delivered_inputs(
+                    out.u, safe_state.rotors, params.plant, params.model
+                ),
+                "sigma": out.sigma,
+                "y_meas": held_output,
+                "reference": jnp.concatenate([xi_ref[0], psi_ref[:1]]),
+                "observer": safe_state.observer,  # the observer's own state (a PyTree)
+            },
+        )
+    return carry, safe_state, held_output, record
+
+
+def sensor_noise(key: PRNGKeyArray, std, n_samples: int, dtype) -> Float[Array, "n 4"]:
+    """Measurement noise $n_k$ on (x, y, z, psi) at every sample: ``std`` times standard normals
+    (``std`` a scalar, or one per output).
+
+    The normals are drawn in 32 bits and then converted, so that 32- and 64-bit runs see the
+    same noise samples.
+    """
+    normals = jax.random.normal(key, (n_samples, 4), jnp.float32).astype(dtype)
+    return jnp.asarray(std)[..., None, :] * normals if jnp.ndim(std) else std * normals
+
+
+GUST_STREAM = 1  # the gusts' key: fold_in(noise key, GUST_STREAM), apart from the sensor noise
+
+
+def trajectory_gust(key: PRNGKeyArray, disturbance: Disturbance, spec: SimSpec, dtype):
+    """The Dryden gust velocity at every sensor sample of the trajectory with noise ``key``."""
+    return gust_sequence(
+        jax.random.fold_in(key, GUST_STREAM),
+        disturbance.gust_intensity,
+        disturbance.gust_length_scale,
+        disturbance.gust_airspeed,
+        spec.period,
+        spec.n_samples,
+        dtype,
+    )
+
+
+def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) -> SimulationResult:
+    """Run a batch of closed-loop trajectories.
+
+    **Arguments:**
+
+    - ``params``: a :class:`~quadjax.simulation.spec.ClosedLoopParams` whose every leaf has a
+      leading batch axis (:meth:`quadjax.Scenario.params` gives one trajectory's; stack or
+      broadcast them).
+    - ``keys``: one noise key per trajectory (``jax.random.split``), shape ``(batch,)``.
+    - ``spec``: the static :class:`~quadjax.simulation.spec.SimSpec` (hashable; jit with it
+      static).
+
+    **Returns:**
+
+    A :class:`SimulationResult` whose ``metrics`` maps each metric name, ``diverged``,
+    ``divergence_reason`` (an index into ``DIVERGENCE_REASONS``) and ``divergence_time`` to a
+    ``(batch,)`` array; ``trajectory`` holds ``(batch, sample, ...)`` records when
+    ``spec.save_trajectory``.
+
+    Pure. Each trajectory's result depends only on its own parameters and key, and is
+    bit-reproducible for a given batch size. Across batch sizes it agrees to rounding: XLA
+    compiles vector loops whose fused multiply-adds depend on the batch shape and on a
+    trajectory's place in it.
+    """
+    dtype = params.X0.dtype
+    period = spec.period
+    noise = jax.vmap(lambda key, std: sensor_noise(key, std, spec.n_samples, dtype))(
+        keys, params.output_noise_std
+    )
+    gust = None
+    if spec.aerodynamics.feels_wind:
+        gust = jax.vmap(lambda key, d: trajectory_gust(key, d, spec, dtype))(
+            keys, params.disturbance
+        )
+        gust = jnp.moveaxis(gust, 0, -1)  # (sample, component, batch)
+    params = jax.tree.map(lambda leaf: jnp.moveaxis(leaf, 0, -1), params)
+    noise = jnp.moveaxis(noise, 0, -1)  # (sample, output, batch)
+
+    def batch_first(tree):
+        return jax.tree.map(lambda leaf: jnp.moveaxis(leaf, -1, 0), tree)
+
+    state0 = lanes(lambda p: initial_state(p, spec))(params)
+
+    def initial_carry(state0_one):
+        return LoopCarry(
+            state=state0_one,
+            alive=jnp.asarray(True),
+            reason=jnp.asarray(0),
+            divergence_time=jnp.asarray(jnp.nan, dtype),
+            solver_ok=jnp.asarray(True),
+            metrics=metrics_lib.init(dtype),
+        )
+
+    def at_sample(carry, t, noise_k, params, state0):
+        return lanes(lambda c, n, p, s0: sample_step(c, t, n, p, s0, spec))(
+            carry, noise_k, params, state0
+        )
+
+    def begin_period(carry, inputs: PeriodInputs, params, state0):
+        carry, safe_state, held_output, record = at_sample(
+            carry, inputs.k * period, inputs.noise, params, state0
+        )
+        if spec.save_trajectory and inputs.gust is not None:
+            record["gust"] = inputs.gust
+        return carry, safe_state, held_output, record
+
+    def end_period(carry, next_state, ok):
+        state = jax.tree.map(lambda a, b: jnp.where(carry.alive, a, b), next_state, carry.state)
+        return eqx.tree_at(lambda c: (c.state, c.solver_ok), carry, (state, ok))
+
+    def integrate(safe_state, inputs, params, held_output, stage_loop):
+        return integrate_period(safe_state, inputs, params, held_output, spec, stage_loop)
+
+    period_step = spec.adjoint.period_step(
+        PeriodParts(begin_period, integrate, end_period, lambda t0: period_field(t0, spec)), spec
+    )
+
+    def scan_step(carry, inputs):
+        return period_step(carry, inputs, params, state0)
+
+    carry = lanes(initial_carry)(state0)
+    last = spec.n_samples - 1
+    steps = jnp.arange(last, dtype=dtype)
+    gust_steps = None if gust is None else gust[:last]
+    carry, records = jax.lax.scan(scan_step, carry, PeriodInputs(steps, noise[:last], gust_steps))
+    carry, _, _, last_record = at_sample(
+        carry, jnp.asarray(last, dtype) * period, noise[last], params, state0
+    )
+    if spec.save_trajectory and gust is not None:
+        last_record["gust"] = gust[last]
+    if spec.save_trajectory:
+        records = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last_record)
+        records = batch_first(records)
+
+    def outcome(c: LoopCarry, p: ClosedLoopParams):
+        values = metrics_lib.finalize(
+            c.metrics, ~c.alive, c.divergence_time, spec.t_final, p.metrics, period
+        )
+        values["diverged"] = ~c.alive
+        values["divergence_reason"] = c.reason
+        values["divergence_time"] = jnp.where(c.alive, jnp.nan, c.divergence_time)
+        return values
+
+    values = lanes(outcome)(carry, params)
+    return SimulationResult(batch_first(values), batch_first(carry.state), records)
+
+
+def simulate(params: ClosedLoopParams, key: PRNGKeyArray, spec: SimSpec) -> SimulationResult:
+    """Run one closed-loop trajectory (a batch of one of :func:`simulate_batch`).
+
+    **Arguments:** ``params`` of one trajectory (no batch axis), its noise ``key``, the static
+    ``spec``. **Returns:** a :class:`SimulationResult` of scalars (and ``(sample, ...)`` records).
+
+    Pure; jit with ``spec`` static. For many trajectories call :func:`simulate_batch`, which
+    vectorises far better than ``jax.vmap`` of this function.
+    """
+    batched = simulate_batch(jax.tree.map(lambda leaf: leaf[None], params), key[None], spec)
+    return jax.tree.map(lambda leaf: leaf[0], batched)
+
+
+simulate_jit = jax.jit(simulate, static_argnames="spec")
+simulate_batch_jit = jax.jit(simulate_batch, static_argnames="spec")
