@@ -23,7 +23,7 @@ def theorem1_quantities(study: Study, noise: bool = True, batch: int = 64) -> di
 
     With ``noise=False`` the same draws are simulated without sensor noise, as the proof
     assumes. Also returns their ``success`` under the study's criterion, so that the certificate
-    can be compared with what happened. ``batch`` trajectories run at a time on each device.
+    can be compared with what happened. ``batch`` trajectories run at a time.
     """
     if study.n_variants > 1:
         raise NotApplicable(
@@ -41,9 +41,10 @@ def theorem1_quantities(study: Study, noise: bool = True, batch: int = 64) -> di
         values[NOISE_VARIABLE] = params.noise_std
         return values
 
-    devices = jax.local_devices()
+    # One device: with two CPU devices the program (LAPACK's eigvalsh and SVD inside) hangs
+    # when both run at once; the evaluation is a small share of `quadjax plot --theorem1`.
     evaluator = TrajectoryEvaluator(
-        study, devices, batch * len(devices), outputs=outputs, save_trajectory=True, params=params
+        study, jax.local_devices()[:1], batch, outputs=outputs, save_trajectory=True, params=params
     )
     values = evaluator.evaluate_all()
     outcomes = {name: values.pop(name).ravel() for name in CRITERION_INPUTS}

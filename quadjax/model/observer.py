@@ -51,9 +51,8 @@ class ObserverGains(eqx.Module):
     )
     S0: Float[Array, ""] = setting(1.0, "riccati: S(0) = S0 I (not given in the paper)", gt=0)
     # The EKF's covariances (quadjax.model.kalman). Defaults: R from the paper's sensor (std 0.2
-    # held over 0.01 s), P(0) about the paper's initial error; Q chosen on the paper's scenario,
-    # where 63 of 64 seeds succeed (the paper's observer at Theta = 2: 60). The steady filter's
-    # error poles at hover then lie between -0.7 +- 0.7j and -2.7 +- 2.7j.
+    # held over 0.01 s), P(0) about the paper's initial error, Q chosen on the paper's scenario
+    # (docs/designs.md says how, and what the filter does with them).
     ekf_accel_noise: Float[Array, ""] = setting(
         0.3, "ekf: white acceleration noise on vx, vy, vz, Q = q^2 (m s^-1.5)", gt=0
     )

@@ -8,14 +8,15 @@ Fixed steps run :class:`UnrolledERK`, a diffrax solver that writes a Butcher tab
 out at trace time: each stage is straight-line code that XLA fuses with the vector field.
 diffrax's own Runge-Kutta solvers loop over the stages, keeping them in a buffer combined by dot
 products, which is the right choice for compile time in large models; for the closed loop's small
-vector field that machinery, with ``diffeqsolve``'s per-step bookkeeping, took a quarter of the
-run time. :func:`fixed_step_solve` calls the solver's ``step`` in a loop. Adaptive steps use diffrax's
+vector field that machinery, with ``diffeqsolve``'s per-step bookkeeping, costs a large share of
+the run time (docs/performance.md). :func:`fixed_step_solve` calls the solver's ``step`` in a
+loop. Adaptive steps use diffrax's
 solvers and ``diffeqsolve`` unchanged.
 
 The tuning's reverse-mode gradient runs the stages in a loop instead (:func:`stage_loop_solve`,
 and :func:`solve_keeping_stage_inputs` with its hand-written reverse pass
 :func:`stage_pullback`): one copy of the vector field rather than one per stage, which the
-reverse pass would multiply again, so that it compiles in half the time at the same speed
+reverse pass would multiply again, so that it compiles faster at the same speed
 (docs/performance.md).
 """
 
@@ -214,7 +215,7 @@ def solve_keeping_stage_inputs(tableau: Tableau, field, y0, args, t1, n_steps: i
     """``(y(t1), stage_inputs)``: what :func:`stage_loop_solve` computes, and the state each
     stage evaluated ``field`` at, stacked along a leading axis (steps x stages, in order), for
     :func:`stage_pullback`. The stages run in one ``lax.scan``, as there: with one copy of
-    ``field`` rather than one per stage, the tuning's 32-bit gradient compiles in 4 s less."""
+    ``field`` rather than one per stage, the tuning's 32-bit gradient compiles faster."""
     h, schedule = _stage_schedule(tableau, t1, n_steps, jax.tree.leaves(y0)[0].dtype)
     zeros = jax.tree.map(jnp.zeros_like, y0)
     (y, _, _), stage_inputs = jax.lax.scan(
