@@ -106,6 +106,12 @@ def reproduce(
 @app.command()
 def demo(
     out: Annotated[Path, typer.Option(help="Folder for paper/ and demo/.")] = Path("results"),
+    seeds: Annotated[
+        int | None,
+        typer.Option(
+            min=1, help="Noise seeds per cell of the sweep (default: configs/demo.yaml's)."
+        ),
+    ] = None,
 ) -> None:
     """The built-in default study: the paper reproduced, a separation-region sweep (Theta x
     initial-error size), its heatmaps, Theorem 1 evaluated, and the HTML report."""
@@ -118,7 +124,7 @@ def demo(
 
     start = time.perf_counter()
     reproduce(out=out / "paper", set_=None)
-    study = load_study(shipped_config("demo.yaml"))
+    study = load_study(shipped_config("demo.yaml"), [] if seeds is None else [f"n_seeds={seeds}"])
     typer.echo(f"demo: sweeping {study.n_trajectories} trajectories into {out / 'demo'}")
     run_sweep(study, out / "demo", force=True)
     made = plot(out / "demo", theorem1=True)
@@ -346,18 +352,22 @@ def validate(
         _fail(str(exc))
 
 
-@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+@app.command(
+    context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
+    add_help_option=False,  # --help passes through to the benchmark's own
+)
 def bench(ctx: typer.Context) -> None:
-    """Run the benchmark (studies/benchmark.py of a source checkout); options pass through."""
+    """Run the benchmark (the package studies/benchmark of a source checkout); options pass
+    through (quadjax bench --help lists them)."""
     import runpy
 
     for root in (Path.cwd(), Path(__file__).resolve().parent.parent):
-        script = root / "studies" / "benchmark.py"
-        if script.exists():
-            sys.argv = [str(script), *ctx.args]
-            runpy.run_path(str(script), run_name="__main__")
+        package = root / "studies" / "benchmark"
+        if (package / "__main__.py").exists():
+            sys.argv = [str(package), *ctx.args]
+            runpy.run_path(str(package), run_name="__main__")
             return
-    _fail("studies/benchmark.py not found: run quadjax bench from a quadjax source checkout")
+    _fail("studies/benchmark/ not found: run quadjax bench from a quadjax source checkout")
 
 
 def main() -> None:
