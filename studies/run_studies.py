@@ -83,46 +83,58 @@ def best_theta_figure(frame, slopes, path):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(7.5, 4.8), layout="constrained")
+    from quadjax.plotting.heatmaps import axis_label, legend_below
+
+    figure = Figure(figsize=(7.5, 5.6), layout="constrained")
     axes = figure.subplots()
     noise = frame["sensor.noise_std"]
     axes.fill_between(noise, frame["theta_range_low"], frame["theta_range_high"], alpha=0.2,
-                      label="Θ whose success interval overlaps the best")  # fmt: skip
-    axes.plot(noise, frame["best_theta"], "o-", label="highest success rate")
+                      label="Θ whose success interval overlaps the best's")  # fmt: skip
+    axes.plot(noise, frame["best_theta"], "o-", label="best Θ: highest success rate")
     axes.plot(noise, frame["largest_theta_succeeding"], "^-.",
               label=f"largest Θ succeeding in half the seeds (slope {slopes['largest_theta_succeeding']:.2f})")  # fmt: skip
     axes.plot(noise, frame["theta_min_estimation_error"], "s--",
-              label=f"lowest median estimation error (slope {slopes['theta_min_estimation_error']:.2f})")  # fmt: skip
+              label=f"Θ of lowest median estimation error (slope {slopes['theta_min_estimation_error']:.2f})")  # fmt: skip
     start = frame["largest_theta_succeeding"].iloc[0]
     for power, style in ((-0.25, ":"), (-0.5, "--")):
         axes.plot(noise, start * (noise / noise.iloc[0]) ** power, style, color="grey", linewidth=0.8,
-                  label=f"noise^({power:g}): high-gain theory, block order {int(-1 / power)}")  # fmt: skip
+                  label=rf"$\propto\sigma^{{{power:g}}}$: high-gain theory, block order {int(-1 / power)}")  # fmt: skip
     axes.set_xscale("log")
     axes.set_yscale("log", base=2)
-    axes.set_xlabel("sensor.noise_std")
-    axes.set_ylabel("Θ")
-    axes.legend(fontsize="x-small")
+    axes.set_xlabel(axis_label("sensor.noise_std"))
+    axes.set_ylabel(axis_label("observer.theta"))
     axes.set_title("The high-gain parameter against the noise level")
+    legend_below(figure, axes, ncols=2, facecolor="white", edgecolor="0.8")
     FigureCanvasAgg(figure)
     figure.savefig(path, dpi=120)
 
 
 def best_theta_on_heatmap(results, frame, path):
-    """The success heatmap over (Theta, noise) with the best Theta of each noise level and the
-    range of Thetas whose interval overlaps it."""
+    """The success heatmap over (Theta, noise) with the best Theta of each noise level boxed
+    (around its cell's number) and the range of Thetas whose interval overlaps it as a bar under
+    the cell numbers."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     from quadjax.analysis.cells import cell_table
-    from quadjax.plotting.heatmaps import heatmap_figure
+    from quadjax.plotting.heatmaps import heatmap_figure, heatmap_grid, legend_below, outline_cells
 
     table = cell_table(results, ["observer.theta", "sensor.noise_std"])
     figure = heatmap_figure(results, table, "success")
     axes = figure.axes[0]
-    noise = frame["sensor.noise_std"].to_numpy()
-    axes.hlines(noise, frame["theta_range_low"], frame["theta_range_high"], colors="red",
-                linewidth=2, label="Θ whose success interval overlaps the best")  # fmt: skip
-    axes.plot(frame["best_theta"], noise, "r*", markersize=14, label="best Θ at this noise level")
-    axes.legend(fontsize="x-small", loc="upper right")
+    grid = heatmap_grid(table)
+    rows = grid.index("y", frame["sensor.noise_std"].to_numpy())
+    best = np.zeros((grid.x.size, grid.y.size), bool)
+    best[grid.index("x", frame["best_theta"].to_numpy()), rows] = True
+    outline_cells(axes, grid, best, inset=(0.2, 0.27), edgecolor="magenta", linewidth=1.6,
+                  label="best Θ at this noise level (highest success rate)")  # fmt: skip
+    low = grid.index("x", frame["theta_range_low"].to_numpy())
+    high = grid.index("x", frame["theta_range_high"].to_numpy())
+    for n, (i0, i1, j) in enumerate(zip(low, high, rows)):
+        (x0, x1), (y, _) = grid.point([i0, i1], [j, j], [0.15, 0.85], 0.13)
+        axes.plot([x0, x1], [y, y], color="magenta", linewidth=2, marker="|", markersize=7,
+                  solid_capstyle="butt", zorder=4,
+                  label="Θ whose success interval overlaps the best's" if n == 0 else None)  # fmt: skip
+    legend_below(figure, axes, ncols=2)
     FigureCanvasAgg(figure)
     figure.savefig(path, dpi=120)
 

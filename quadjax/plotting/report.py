@@ -19,14 +19,21 @@ from ..analysis.cells import CellTable, clopper_pearson, grid_dims
 from ..analysis.success import success, valid_mask
 from ..simulation.divergence import DIVERGENCE_CHECKS, DIVERGENCE_REASONS
 
+# The report fits the page's width (a laptop's 1280 px and narrower): images scale to it, a wide
+# table scrolls inside its own box, long text wraps.
 STYLE = """
-body { font-family: sans-serif; max-width: 1100px; margin: 2em auto; color: #222; }
-table { border-collapse: collapse; margin: 0.5em 0 1.5em; }
+*, *::before, *::after { box-sizing: border-box; }
+body { font-family: sans-serif; max-width: 1100px; margin: 2em auto; padding: 0 1em; color: #222;
+       overflow-wrap: break-word; }
+div.table { max-width: 100%; overflow-x: auto; margin: 0.5em 0 1.5em; }
+table { border-collapse: collapse; }
 th, td { border: 1px solid #bbb; padding: 0.25em 0.6em; text-align: right; }
 th { background: #eee; } td.text, th.text { text-align: left; }
-figure { margin: 1.5em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
+td.text { min-width: 8em; max-width: 40em; overflow-wrap: anywhere; }
+figure { margin: 1.5em 0; } figure img { display: block; max-width: 100%; height: auto;
+                                        border: 1px solid #ddd; }
 figcaption { font-style: italic; margin-top: 0.3em; }
-pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; font-size: 85%; }
+pre { background: #f6f6f6; padding: 0.8em; max-width: 100%; overflow-x: auto; font-size: 85%; }
 """
 
 
@@ -37,6 +44,8 @@ def _fmt(value) -> str:
 
 
 def table_html(frame: pd.DataFrame, text_columns=()) -> str:
+    """A table in its own box, which scrolls horizontally when the table is wider than the page;
+    ``text_columns`` are left-aligned and wrap."""
     head = "".join(
         f"<th class='text'>{html.escape(str(c))}</th>"
         if c in text_columns
@@ -52,7 +61,7 @@ def table_html(frame: pd.DataFrame, text_columns=()) -> str:
             for c in frame.columns
         )
         rows.append(f"<tr>{cells}</tr>")
-    return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
+    return f"<div class='table'><table><tr>{head}</tr>{''.join(rows)}</table></div>"
 
 
 def _value_text(value) -> str:
@@ -181,7 +190,8 @@ def write_report(
         {"item": "success criterion", "value": ds.attrs.get("success_criterion", "")},
     ])  # fmt: skip
     parts = [
-        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+        "<meta name='viewport' content='width=device-width, initial-scale=1'>",
         f"<title>quadjax report: {html.escape(name)}</title><style>{STYLE}</style></head><body>",
         f"<h1>quadjax report: {html.escape(name)}</h1>",
         "<h2>Headline</h2>",

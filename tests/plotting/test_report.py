@@ -24,10 +24,11 @@ seed: 3
 """
 
 
-def cli(*args, check=True):
+def cli(*args, check=True, env=None):
     proc = subprocess.run(
-        [sys.executable, "-m", "quadjax", *map(str, args)], capture_output=True, text=True
-    )
+        [sys.executable, "-m", "quadjax", *map(str, args)], capture_output=True, text=True,
+        env=env, timeout=600,
+    )  # fmt: skip
     if check:
         assert proc.returncode == 0, proc.stderr
     return proc
@@ -47,7 +48,10 @@ def results(tmp_path_factory):
 
 @pytest.mark.slow
 def test_plot_writes_every_figure_its_csv_theorem1_and_the_report(results):
-    proc = cli("plot", results, "--theorem1", "--metric", "position_rms_window")
+    """On one CPU device per core, as a user runs it (Theorem 1's evaluation once hung there)."""
+    env = dict(os.environ)
+    env.pop("QUADJAX_CPU_DEVICES", None)
+    proc = cli("plot", results, "--theorem1", "--metric", "position_rms_window", env=env)
     assert "report: " in proc.stdout
     figures = sorted((results / "figures").glob("*.png"))
     # one pair and two single axes, four quantities each
