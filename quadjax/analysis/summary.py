@@ -7,7 +7,13 @@ import xarray as xr
 
 from .success import success, valid_mask
 
-SUMMARY_COSTS = ("position_rms_window", "iae_position", "estimation_rms_position")
+SUMMARY_COSTS = (
+    "position_rms_window",
+    "iae_position",
+    "estimation_rms_position",
+    "settling_time_position",
+    "saturation_fraction",
+)
 
 
 def summary_table(ds: xr.Dataset, study, **thresholds):

@@ -31,7 +31,7 @@ class MetricSettings(eqx.Module):
     """
 
     transient: Float[Array, ""] = setting(
-        5.0, "the final window of RMS metrics starts here (s)", ge=0
+        10.0, "the final window of RMS metrics starts here (s)", ge=0
     )
     position_band: Float[Array, ""] = setting(
         0.1, "settling band of the position error norm (m)", gt=0

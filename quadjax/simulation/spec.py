@@ -49,7 +49,7 @@ class SimSpec:
     ``k0``, the rotor limits, ...) is a traced leaf of :class:`ClosedLoopParams`.
     """
 
-    t_final: float = setting(10.0, "horizon (s)", section="sim", gt=0)
+    t_final: float = setting(15.0, "horizon (s)", section="sim", gt=0)
     dt: float = setting(0.0025, "step, must divide the sensor period (s)", section="sim", gt=0)
     rate_hz: float = setting(100.0, "sensor sample rate (Hz)", section="sensor", gt=0)
     rtol: float | None = setting(
