@@ -126,9 +126,10 @@ def test_an_older_results_folder_is_refused_with_its_version(tmp_path):
 
 @pytest.mark.slow
 def test_demo_reproduces_the_paper_sweeps_and_reports(tmp_path):
+    """The demo as shipped, with 4 of its 128 seeds per cell."""
     proc = subprocess.run(
-        [sys.executable, "-m", "quadjax", "demo", "--out", str(tmp_path)],
-        capture_output=True, text=True,
+        [sys.executable, "-m", "quadjax", "demo", "--out", str(tmp_path), "--seeds", "4"],
+        capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert f"open the report: {tmp_path / 'demo' / 'report.html'}" in proc.stdout

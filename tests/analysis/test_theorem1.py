@@ -50,14 +50,13 @@ def test_certificate_on_constant_blocks_matches_the_closed_form(theta):
     params = quadjax.Scenario.from_mapping(
         {"observer.theta": theta, "controller.k_xi": 7.0, "controller.k_psi": 9.0}
     ).params()
-    got = {k: float(v) for k, v in certificate(records, params).items()}
+    got = {k: float(v) for k, v in jax.jit(certificate)(records, params).items()}
     eig = np.concatenate([np.linalg.eigvalsh(vertical), np.linalg.eigvalsh(lateral)])
     rho1, lambda_min_S, rho2 = 1 / eig.min(), 1 / eig.max(), eig.max()
     b = np.sqrt(rho1 / lambda_min_S)
     e0 = np.linalg.norm(Z_hat0 - Z)
-    mu = max(
-        float(phi_jacobian_norm(jnp.asarray(z), jnp.asarray(u), params.model)) for z in (Z, Z_hat0)
-    )
+    norm = jax.jit(phi_jacobian_norm)
+    mu = max(float(norm(jnp.asarray(z), jnp.asarray(u), params.model)) for z in (Z, Z_hat0))
     assert got["rho1"] == pytest.approx(rho1) and got["rho2"] == pytest.approx(rho2)
     assert got["lambda_min_S"] == pytest.approx(lambda_min_S)
     assert got["b"] == pytest.approx(b) and got["e0"] == pytest.approx(e0)

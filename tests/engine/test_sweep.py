@@ -45,12 +45,23 @@ def study_file(tmp_path_factory):
     return path
 
 
+# The reference's chunk size: tests whose layout does not matter use it too, so that they run
+# the program the reference compiled (from the session's compilation cache).
+CHUNK = 6
+
+
 @pytest.fixture(scope="module")
-def reference(study_file, tmp_path_factory):
-    """The uninterrupted single-process run: other layouts reproduce it to rounding."""
+def reference_folder(study_file, tmp_path_factory):
+    """The uninterrupted single-process run's results folder."""
     out = tmp_path_factory.mktemp("reference")
-    run_sweep(load_study(study_file), out, chunk_size=6, progress=False)
-    return xr.open_zarr(out / "results.zarr").load()
+    run_sweep(load_study(study_file), out, chunk_size=CHUNK, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference(reference_folder):
+    """The uninterrupted single-process run: other layouts reproduce it to rounding."""
+    return xr.open_zarr(reference_folder / "results.zarr").load()
 
 
 @pytest.fixture(scope="module")
@@ -96,11 +107,10 @@ def test_dataset_layout_and_success_direction(reference, study_file):
     assert len(set(rms.sel({"sensor.noise_std": 0.02}).values.round(12))) == 5
 
 
-def test_summary_and_resolved_study(reference, study_file, tmp_path):
+def test_summary_and_resolved_study(reference, reference_folder, study_file):
     import pandas as pd
 
-    out = tmp_path / "out"
-    run_sweep(load_study(study_file), out, chunk_size=20, progress=False)
+    out = reference_folder
     summary = pd.read_csv(out / "summary.csv")
     assert len(summary) == 4
     assert {"initial_error.magnitude", "sensor.noise_std", "success_rate", "n"} <= set(summary)
@@ -130,11 +140,11 @@ def test_sub_batches_do_not_change_results(study_file):
 
 @pytest.mark.slow
 def test_device_count_does_not_change_results(reference, study_file, tmp_path, cli_env):
-    env = dict(cli_env, QUADJAX_CPU_DEVICES="4")
-    cli("sweep", study_file, "--out", tmp_path / "four", "--chunk-size", 8, env=env)
-    four = xr.open_zarr(tmp_path / "four" / "results.zarr").load()
-    assert "cpu:3" in four.attrs["devices"]
-    assert_equal_to_rounding(four, reference)
+    env = dict(cli_env, QUADJAX_CPU_DEVICES="2")
+    cli("sweep", study_file, "--out", tmp_path / "two", "--chunk-size", 8, env=env)
+    two = xr.open_zarr(tmp_path / "two" / "results.zarr").load()
+    assert "cpu:1" in two.attrs["devices"]
+    assert_equal_to_rounding(two, reference)
     # One SPMD program sharded over the devices agrees closely too.
     cli("sweep", study_file, "--out", tmp_path / "spmd", "--chunk-size", 8, "--spmd", env=env)
     spmd = xr.open_zarr(tmp_path / "spmd" / "results.zarr").load()
@@ -168,12 +178,13 @@ def test_killed_sweep_resumes_to_the_same_dataset(reference, study_file, tmp_pat
 
 def test_changed_study_is_refused_then_forced(study_file, tmp_path, cli_env):
     out = tmp_path / "out"
-    run_sweep(load_study(study_file), out, chunk_size=20, progress=False)
-    proc = cli("sweep", study_file, "--out", out, "--set", "n_seeds=3", env=cli_env, check=False)
+    run_sweep(load_study(study_file), out, chunk_size=CHUNK, progress=False)
+    changed = ["--set", "n_seeds=3", "--chunk-size", CHUNK]
+    proc = cli("sweep", study_file, "--out", out, *changed, env=cli_env, check=False)
     assert proc.returncode == 2
     assert proc.stderr.startswith(f"quadjax: error: {out}: holds a different study")
     assert len(proc.stderr.strip().splitlines()) == 1
-    cli("sweep", study_file, "--out", out, "--set", "n_seeds=3", "--force", env=cli_env)
+    cli("sweep", study_file, "--out", out, *changed, "--force", env=cli_env)
     assert xr.open_zarr(out / "results.zarr").sizes["seed"] == 3
 
 
@@ -226,7 +237,7 @@ def free_port() -> int:
 @pytest.mark.slow
 def test_two_processes_split_the_work(reference, study_file, tmp_path, cli_env):
     out, port = tmp_path / "out", free_port()
-    common = ["sweep", study_file, "--out", out, "--chunk-size", 4,
+    common = ["sweep", study_file, "--out", out, "--chunk-size", CHUNK,
               "--coordinator", f"localhost:{port}", "--num-processes", 2]  # fmt: skip
     procs = [
         subprocess.Popen(

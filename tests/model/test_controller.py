@@ -159,7 +159,7 @@ def test_sliding_dynamics_with_true_states(reference, switching):
         sigma, sigma_dot = jax.jvp(sigma_of, (t, X, thrust), (1.0, rhs.X, rhs.thrust))
         return sigma, sigma_dot
 
-    sigma, sigma_dot = jax.vmap(check)(times, X, thrust)
+    sigma, sigma_dot = jax.jit(jax.vmap(check))(times, X, thrust)
     expected = -k[None] * SWITCHING[switching](sigma, scenario.controller.k0)
     np.testing.assert_allclose(sigma_dot, expected, rtol=1e-8, atol=1e-8)
 

@@ -44,7 +44,7 @@ def sliding_rates(kind, switching, reference="setpoint", seed=5, n=60):
         sigma, sigma_dot = jax.jvp(sigma_of, (t, X, thrust, internal), tangents)
         return sigma, sigma_dot, rhs.controller
 
-    sigma, sigma_dot, internal_dot = jax.vmap(one)(times, X, thrust, internal)
+    sigma, sigma_dot, internal_dot = jax.jit(jax.vmap(one))(times, X, thrust, internal)
     return scenario, np.asarray(sigma), np.asarray(sigma_dot), np.asarray(internal), internal_dot
 
 

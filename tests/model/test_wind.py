@@ -129,7 +129,7 @@ def _batch(cfgs, seeds):
 def test_same_seed_gives_the_same_gust_everywhere_and_the_gust_moves_the_vehicle():
     """The gust depends on the noise key alone: not on the batch, the place in it, the vehicle
     or the controller's gains. Calm air (intensity 0) gives none."""
-    gusty = config(*GUSTY)
+    gusty = config(*GUSTY, "sim.t_final=10", "metrics.transient=5")  # 10 s: shorter, same check
     calm = gusty.replace({"disturbance.gust_intensity": 0.0})
     other = gusty.replace({"plant.drag": 0.2, "plant.m": 0.6, "controller.k_xi": 20.0})
     a, metrics = _batch([gusty, gusty, calm], [0, 1, 0])

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from quadjax.model.coordinates import to_canonical
+from quadjax.model.plant import measured_output
 from quadjax.simulation import adjoint
 from quadjax.simulation import loop as cl
 from quadjax.simulation.divergence import (
@@ -20,9 +21,15 @@ from quadjax.simulation.divergence import (
     DIVERGENCE_REASONS,
     divergence_reason,
 )
+from quadjax.simulation.solvers import fixed_step_solve
 from quadjax.simulation.spec import FieldArgs
 
 from ..helpers import config, random_inputs, random_states, run, tree_allclose
+
+
+# The short runs' horizon: the tests below that need a run, not its length, share the programs
+# compiled for it (simulate_jit of one trajectory, and the batched loop).
+SHORT = ("sim.t_final=1.0", "metrics.transient=0.5")
 
 
 def final_position(cfg, solver, dt, seed=0):
@@ -35,16 +42,31 @@ ORDER_TEST = ("sim.t_final=0.5", "metrics.transient=0.2")
 
 
 def order_test_reference():
-    return final_position(config(*ORDER_TEST), "dopri8", 0.01 / 128)
+    """The order test's final positions by RK4 at dt = 0.01/32 (within 1e-13 m of Dopri8 at
+    0.01/128, measured once: far below the adaptive test's 1e-7)."""
+    return final_position(config(*ORDER_TEST), "rk4", 0.01 / 32)
 
 
 @pytest.mark.parametrize("solver, order", [("rk4", 4), ("heun", 2), ("bosh3", 3)])
 def test_observed_convergence_order(solver, order):
-    """Halving the step divides the change of the result by 2^order (paper loop, noise on,
-    0.5 s): the order observed from three steps, with no reference solution. That the limit is
-    the right one, tests/test_baselines.py shows against SciPy."""
-    cfg = config(*ORDER_TEST)
-    x = [final_position(cfg, solver, 0.01 / n) for n in (4, 8, 16)]
+    """Halving the step divides the change of the result by 2^order: the closed loop's vector
+    field (the paper's, noise on, held) integrated over 0.1 s at h = 2.5, 1.25 and 0.625 ms by
+    the solver the loop uses (one program, the step count traced); the order observed from the
+    three results, with no reference solution. That the loop's limit is the right one,
+    tests/test_baselines.py shows against SciPy."""
+    cfg = config(*ORDER_TEST, f"sim.solver={solver}")
+    params, spec = cfg.params(), cfg.spec()
+    state0 = cl.initial_state(params, spec)
+    noise = jnp.asarray([0.05, -0.1, 0.02, 0.03])
+    held = measured_output(params.X0) + noise
+    args = FieldArgs(params, held, noise, None)
+
+    @jax.jit
+    def solve(n_steps):
+        field = cl.period_field(0.0, spec)
+        return fixed_step_solve(spec.solver.fixed_step_solver(), field, state0, args, 0.1, n_steps)
+
+    x = [np.asarray(solve(jnp.asarray(n)).X[:3]) for n in (40, 80, 160)]
     changes = np.linalg.norm(x[0] - x[1]), np.linalg.norm(x[1] - x[2])
     observed = np.log2(changes[0] / changes[1])
     assert abs(observed - order) < 0.25, (observed, changes)
@@ -102,7 +124,7 @@ def test_vector_field_on_a_trailing_batch_equals_each_trajectory():
 
 
 def test_batch_over_seeds_equals_loop():
-    cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
+    cfg = config(*SHORT)
     scenario, spec = cfg.params(), cfg.spec()
     keys = jax.random.split(jax.random.key(7), 5)
     batched = cl.simulate_batch_jit(broadcast(scenario, 5), keys, spec)
@@ -116,15 +138,13 @@ def test_batch_over_seeds_equals_loop():
 
 
 def test_vmap_of_simulate_over_gains_equals_loop():
-    cfg = config("sim.t_final=2.0", "metrics.transient=1.0")
+    cfg = config(*SHORT)
     spec = cfg.spec()
     thetas = [1.5, 2.0, 4.0]
-    scenarios = [
-        config(f"observer.theta={th}", "sim.t_final=2.0", "metrics.transient=1.0").params()
-        for th in thetas
-    ]
+    scenarios = [config(f"observer.theta={th}", *SHORT).params() for th in thetas]
     stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *scenarios)
-    batched = jax.vmap(cl.simulate, in_axes=(0, None, None))(stacked, jax.random.key(0), spec)
+    vmapped = jax.jit(jax.vmap(cl.simulate, in_axes=(0, None, None)), static_argnums=2)
+    batched = vmapped(stacked, jax.random.key(0), spec)
     for i, scenario in enumerate(scenarios):
         single = cl.simulate_jit(scenario, jax.random.key(0), spec)
         assert tree_allclose(jax.tree.map(lambda x: x[i], batched.metrics), single.metrics)
@@ -154,7 +174,7 @@ def test_changing_numbers_does_not_recompile():
 
 
 def test_zero_noise_is_deterministic_across_seeds():
-    cfg = config("sensor.noise_std=0", "sim.t_final=1.0", "metrics.transient=0.5")
+    cfg = config("sensor.noise_std=0", *SHORT)
     a, b = run(cfg, seed=0), run(cfg, seed=123)
     assert tree_allclose(a.final_state, b.final_state, rtol=0, atol=0)
 
@@ -164,7 +184,7 @@ def reason_of(result):
 
 
 def test_tilt_limit_is_flagged_at_its_time():
-    cfg = config("initial.X0=[0,0,0,0,0,0,1.5,0,0,0,0,0]", "sim.t_final=1", "metrics.transient=0.5")
+    cfg = config("initial.X0=[0,0,0,0,0,0,1.5,0,0,0,0,0]", *SHORT)
     result = run(cfg)
     assert bool(result.metrics["diverged"]) and reason_of(result) == "tilt_limit"
     assert float(result.metrics["divergence_time"]) == 0.0
@@ -173,7 +193,7 @@ def test_tilt_limit_is_flagged_at_its_time():
 
 def test_diverging_run_is_flagged_never_nan_and_spares_its_batch():
     """An unstable gain choice ends flagged; its neighbours in the batch are untouched."""
-    base = ["sim.t_final=4", "metrics.transient=2"]
+    base = SHORT  # the bad gains diverge after about half a second
     good = config(*base).params()
     bad = config(*base, "observer.theta=0.05", "initial.X_hat0=[0,0,0,0,0,0,0.6,-0.6,0,3,3,0]")
     stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), good, bad.params(), good)
@@ -183,7 +203,7 @@ def test_diverging_run_is_flagged_never_nan_and_spares_its_batch():
     diverged = np.asarray(batched.metrics["diverged"])
     assert diverged.tolist() == [False, True, False]
     assert DIVERGENCE_REASONS[int(batched.metrics["divergence_reason"][1])] != "none"
-    assert 0 < float(batched.metrics["divergence_time"][1]) < 4
+    assert 0 < float(batched.metrics["divergence_time"][1]) < 1
     assert all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree.leaves(batched.final_state))
     single = cl.simulate_jit(good, jax.random.key(0), spec)
     for i in (0, 2):
@@ -221,7 +241,7 @@ def test_divergence_reasons_are_one_table():
 # The closed loop's reverse-mode programs, each compiled once (tens of seconds apiece) and
 # shared by the four tests below, which run on one test worker: the paper's loop over 1 s, the
 # gradient of its position cost with respect to (observer.theta, controller.k_xi).
-GRADIENT_TEST = ("sim.t_final=1.0", "metrics.transient=0.5")
+GRADIENT_TEST = SHORT
 GRADIENT_SCENARIO = config(*GRADIENT_TEST)
 GRADIENT_PARAMS = GRADIENT_SCENARIO.params()
 GRADIENT_AT = jnp.asarray([2.0, 10.0])
@@ -238,36 +258,53 @@ def gradient_spec(program):
     return dataclasses.replace(GRADIENT_SCENARIO.spec(), adjoint=GRADIENT_PROGRAMS[program])
 
 
-def position_cost(gains, spec):
-    scenario = eqx.tree_at(
+def gains_at(gains):
+    return eqx.tree_at(
         lambda t: (t.observer.theta, t.controller.k_xi), GRADIENT_PARAMS, tuple(gains)
     )
-    return cl.simulate(scenario, jax.random.key(3), spec).metrics["ise_position"]
+
+
+def position_cost_and_run(gains, spec):
+    """The cost, with the run's metrics and final state as auxiliary outputs."""
+    result = cl.simulate(gains_at(gains), jax.random.key(3), spec)
+    return result.metrics["ise_position"], (result.metrics, result.final_state)
+
+
+@functools.cache
+def gradient_program(program):
+    """``((value, run), gradient)`` of the position cost at any gains through ``program``,
+    compiled once: its forward pass also gives the run (metrics, final state)."""
+    return jax.jit(jax.value_and_grad(position_cost_and_run, has_aux=True), static_argnums=1)
 
 
 @functools.cache
 def paper_gradient(program):
-    """(value, gradient) of the position cost through the program ``program``."""
-    value_and_grad = jax.jit(jax.value_and_grad(position_cost), static_argnums=1)
-    value, grad = value_and_grad(GRADIENT_AT, gradient_spec(program))
-    return float(value), np.asarray(grad)
+    """(value, gradient, run) of the position cost at GRADIENT_AT through ``program``."""
+    (value, run), grad = gradient_program(program)(GRADIENT_AT, gradient_spec(program))
+    return float(value), np.asarray(grad), jax.device_get(run)
 
 
-@functools.cache
 def paper_run(program):
-    return cl.simulate_jit(GRADIENT_PARAMS, jax.random.key(3), gradient_spec(program))
+    """The run (metrics, final state) at GRADIENT_AT through ``program``'s forward pass."""
+    return paper_gradient(program)[2]
 
 
 @shares_gradients
 def test_gradient_through_the_solve_matches_finite_differences():
-    cost = jax.jit(position_cost, static_argnums=1)
+    """The gradient against central differences of the cost (the values of the same program at
+    the shifted gains), and the program's value against a plain run of the loop."""
     spec = gradient_spec("checkpointed")
-    value, grad = paper_gradient("checkpointed")
-    assert value == pytest.approx(float(cost(GRADIENT_AT, spec)), rel=1e-13)
+    value, grad, _ = paper_gradient("checkpointed")
+    plain = cl.simulate_jit(gains_at(GRADIENT_AT), jax.random.key(3), spec)
+    assert value == pytest.approx(float(plain.metrics["ise_position"]), rel=1e-13)
+
+    def cost(gains):
+        return float(gradient_program("checkpointed")(gains, spec)[0][0])
+
     h = 1e-4
     for i in range(2):
         e = jnp.zeros(2).at[i].set(h)
-        fd = (cost(GRADIENT_AT + e, spec) - cost(GRADIENT_AT - e, spec)) / (2 * h)
+        fd = (cost(GRADIENT_AT + e) - cost(GRADIENT_AT - e)) / (2 * h)
         np.testing.assert_allclose(grad[i], fd, rtol=1e-4)
     assert np.all(grad != 0)
 
@@ -276,9 +313,9 @@ def test_gradient_through_the_solve_matches_finite_differences():
 def test_stage_loop_closed_loop_is_the_unrolled_one():
     """The stages in a loop (the reverse-mode tuning gradient's program) run the paper's loop
     to rounding, and differentiate it the same way."""
-    a, b = paper_run("checkpointed"), paper_run("stage loop")
-    assert tree_allclose(a.metrics, b.metrics, rtol=1e-11, atol=1e-14)
-    assert tree_allclose(a.final_state, b.final_state, rtol=1e-11, atol=1e-13)
+    (a_metrics, a_state), (b_metrics, b_state) = paper_run("checkpointed"), paper_run("stage loop")
+    assert tree_allclose(a_metrics, b_metrics, rtol=1e-11, atol=1e-14)
+    assert tree_allclose(a_state, b_state, rtol=1e-11, atol=1e-13)
     np.testing.assert_allclose(
         paper_gradient("stage loop")[1], paper_gradient("checkpointed")[1], rtol=1e-10
     )
@@ -292,9 +329,10 @@ def test_keeping_stage_inputs_runs_and_differentiates_the_paper_loop():
     kept = gradient_spec("kept stage inputs")
     assert kept.adjoint.applies(kept)
     assert not kept.adjoint.applies(dataclasses.replace(kept, save_trajectory=True))
-    a, b = paper_run("checkpointed"), paper_run("kept stage inputs")
-    assert tree_allclose(a.metrics, b.metrics, rtol=1e-11, atol=1e-14)
-    assert tree_allclose(a.final_state, b.final_state, rtol=1e-11, atol=1e-13)
+    (a_metrics, a_state) = paper_run("checkpointed")
+    (b_metrics, b_state) = paper_run("kept stage inputs")
+    assert tree_allclose(a_metrics, b_metrics, rtol=1e-11, atol=1e-14)
+    assert tree_allclose(a_state, b_state, rtol=1e-11, atol=1e-13)
     np.testing.assert_allclose(
         paper_gradient("kept stage inputs")[1], paper_gradient("checkpointed")[1], rtol=1e-10
     )
@@ -305,8 +343,8 @@ def test_a_32_bit_reverse_pass_differentiates_the_64_bit_loop():
     """With a 32-bit ``KeepStageInputs`` the forward pass is the 64-bit loop, bit for bit, and the gradient,
     transposed in 32 bits from the kept stage inputs, stays within the 32-bit rounding of the
     64-bit gradient, and off it (RK4, the paper's loop over 1 s)."""
-    value64, grad64 = paper_gradient("kept stage inputs")
-    value32, grad32 = paper_gradient("kept stage inputs, 32-bit")
+    value64, grad64, _ = paper_gradient("kept stage inputs")
+    value32, grad32, _ = paper_gradient("kept stage inputs, 32-bit")
     assert value64 == value32
     relative = np.abs(grad32 - grad64) / np.abs(grad64)
     assert 1e-10 < relative.max() < 1e-4, relative
@@ -335,7 +373,7 @@ def test_a_32_bit_loop_stays_32_bit_with_x64_on(design):
 
 
 def test_state_feedback_differs_from_output_feedback():
-    cfg = config("sim.t_final=3", "metrics.transient=1")
+    cfg = config(*SHORT)
     out = run(cfg)
     state = run(cfg.replace({"controller.feedback": "state"}))
     assert not tree_allclose(out.final_state.X, state.final_state.X, rtol=1e-3)
@@ -350,7 +388,7 @@ def test_sample_and_hold_sensor_converges_noise_free():
 
 def test_adaptive_steps_reach_the_reference():
     cfg = config(*ORDER_TEST)
-    reference = order_test_reference()  # 8th order at dt = 0.01/128: ~1e-13 m off
+    reference = order_test_reference()
     adaptive = run(cfg.replace({"sim.solver": "tsit5", "sim.rtol": 1e-8, "sim.atol": 1e-10}))
     adaptive = adaptive.final_state.X[:3]
     np.testing.assert_allclose(adaptive, reference, atol=1e-7)
