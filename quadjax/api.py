@@ -67,10 +67,8 @@ def run(
     scenario (``scenario``, YAML), the success thresholds and the precision it ran in.
     """
     scenario = _scenario(scenario, overrides)
-    params = scenario.params()
-    result = simulate_jit(
-        params, jax.random.key(scenario.seed), scenario.spec(save_trajectory=True)
-    )
+    params, spec = scenario.params(), scenario.spec(save_trajectory=True)
+    result = simulate_jit(params, jax.random.key(scenario.seed), spec)
     result = jax.device_get(jax.block_until_ready(result))
     stored = {*metric_units(), *FLAG_VARIABLES}  # not the tuning cost terms
     outcomes = {name: value for name, value in result.metrics.items() if name in stored}
@@ -81,7 +79,7 @@ def run(
         jax.tree.map(lambda leaf: leaf[None], params.plant),
         scenario.sensor.rate_hz,
         attrs={
-            **provenance_attrs(scenario.success_criterion(), precision()),
+            **provenance_attrs(scenario.success_criterion(), precision(spec)),
             "scenario": scenario.to_yaml(),
         },
     )
@@ -242,6 +240,7 @@ def plot(
     **Returns:** ``{"figures": [...], "report": path, "theorem1": table or None}``; figures go
     to ``RESULTS/figures/``, the report to ``RESULTS/report.html``.
     """
+    from .engine.pilot import read_pilot
     from .plotting.heatmaps import plot_cells
     from .plotting.report import describe, write_report
 
@@ -260,7 +259,8 @@ def plot(
     captions = [
         (path.with_suffix(".png"), describe(table, quantity)) for path, table, quantity in made
     ]
-    report = write_report(ds, results / "report.html", captions, certificate, summary)
+    pilot = read_pilot(results)
+    report = write_report(ds, results / "report.html", captions, certificate, summary, pilot)
     return {"figures": paths, "report": report, "theorem1": certificate}
 
 

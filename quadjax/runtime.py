@@ -88,6 +88,9 @@ def configure_from_environment() -> None:
     )
 
 
-def precision() -> str:
-    """``float64`` or ``float32``: what quadjax computes in under the current JAX settings."""
+def precision(spec=None) -> str:
+    """``float64`` or ``float32``: what quadjax computes in under the current JAX settings (and
+    the ``sim.precision`` of ``spec``, when given)."""
+    if spec is not None and spec.precision == 32:
+        return "float32"
     return "float64" if jax.config.jax_enable_x64 else "float32"

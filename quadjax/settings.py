@@ -15,6 +15,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import equinox as eqx
+import numpy as np
+
+DRAW_DTYPE = np.float32
+"""The dtype of every random draw (sensor noise, gusts, initial errors, randomised plants),
+whatever the precision of the solve: a 32- and a 64-bit run of a seed see the same draws, so
+their outcomes pair exactly (converted draws, rounded once to the run's precision)."""
 
 
 @dataclass(frozen=True)

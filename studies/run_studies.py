@@ -1,6 +1,6 @@
 """Run the shipped studies end to end: sweep, figures with their CSVs, Theorem 1, report.
 
-    python studies/run_studies.py [NAME ...] [--out results]
+    python studies/run_studies.py [NAME ...] [--out results] [--set KEY=VALUE ...] [--sweep-only]
 
 Each study of ``configs/`` named below goes to ``OUT/<name>/`` (resumed if already there). The
 high-gain trade-off study (``theta_noise``) also gets the best Theta per noise level, its
@@ -143,6 +143,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", default=list(STUDIES))
     parser.add_argument("--out", type=Path, default=ROOT / "results")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="an override of every study (as quadjax sweep --set)")  # fmt: skip
+    parser.add_argument("--sweep-only", action="store_true", help="no figures, no report")
     args = parser.parse_args(argv)
     quadjax.configure(compilation_cache=True)
     from quadjax.api import plot
@@ -151,9 +154,12 @@ def main(argv=None):
     for name in args.names:
         options, theorem1 = STUDIES[name]
         out = args.out / name
-        study = quadjax.load_study(ROOT / "configs" / f"{name}.yaml")
+        study = quadjax.load_study(ROOT / "configs" / f"{name}.yaml", args.set)
         print(f"{name}: {study.n_trajectories} trajectories", flush=True)
-        run_sweep(study, out, progress=False)
+        report = run_sweep(study, out, progress=False)
+        print(f"  {report.wall_time_s:.1f} s", flush=True)
+        if args.sweep_only:
+            continue
         made = plot(out, **options, theorem1=theorem1)
         print(f"  report: {made['report']}")
         if made["theorem1"] is not None:

@@ -33,9 +33,9 @@ import hashlib
 import itertools
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
@@ -96,6 +96,50 @@ class Refine(_Strict):
     budget: Annotated[int, Field(ge=0)] | None = None  # extra trajectories in all (no limit)
 
 
+class MetricTolerance(_Strict):
+    """Largest paired relative shift of the criterion's metrics a candidate may have."""
+
+    median: Annotated[float, Field(gt=0)] = 0.01
+    q95: Annotated[float, Field(gt=0)] = 0.05
+
+
+class Pilot(_Strict):
+    """Choosing the step and precision from paired statistics (:mod:`quadjax.engine.pilot`)."""
+
+    enabled: bool = True
+    step_factors: Annotated[list[Annotated[int, Field(ge=2)]], Field(min_length=0)] = [4, 2]
+    precisions: list[Literal[32, 64]] = [32, 64]
+    points: Annotated[int, Field(ge=1)] = 16  # grid points of each variant, at most
+    share: Annotated[float, Field(gt=0, le=0.25)] = 0.02  # pairs / the variant's trajectories
+    min_pairs: Annotated[int, Field(ge=2)] = 64  # pairs of a variant's pilot, at least
+    max_pairs: Annotated[int, Field(ge=2)] = 1024  # ... and at most
+    significance: Annotated[float, Field(gt=0, lt=1)] = 0.05  # McNemar's test level
+    rate_tolerance: Annotated[float, Field(gt=0, lt=1)] = 0.01  # overall success rate
+    point_tolerance: Annotated[float, Field(gt=0, lt=1)] = 0.02  # a point near the boundary
+    metric_tolerance: MetricTolerance = MetricTolerance()
+
+
+class VariantNumerics(_Strict):
+    """A variant's chosen step and precision, as a study's run records it."""
+
+    dt: Annotated[float, Field(gt=0)]
+    precision: Literal[32, 64]
+
+
+@dataclass(frozen=True)
+class Numerics:
+    """The step and precision a variant's kernel runs at."""
+
+    dt: float
+    precision: int
+
+    def label(self) -> str:
+        return f"{self.dt * 1e3:g} ms, {self.precision}-bit"
+
+
+NUMERIC_KEYS = ("sim.dt", "sim.precision")  # what a pilot chooses, unless a study fixes it
+
+
 class StudyConfig(_Strict):
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
     base: str | None = None
@@ -110,6 +154,15 @@ class StudyConfig(_Strict):
     keep_trajectories: Annotated[int, Field(ge=0)] = 0  # full trajectories of the first seeds
     refine: Refine | None = None  # adaptive seeds for undecided cells
     variants: list[dict[str, Any]] = []  # scenario overrides (and an optional name) per design
+    pilot: Pilot | bool = Pilot()  # false: no pilot (every variant at its scenario's numerics)
+    numerics: dict[str, VariantNumerics] = {}  # variant label -> chosen (written by the run)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _pilot_switch(cls, data):
+        if isinstance(data, dict) and isinstance(data.get("pilot"), bool):
+            data = {**data, "pilot": {"enabled": data["pilot"]}}
+        return data
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -152,10 +205,17 @@ class Study:
     scenarios: list[Scenario]  # one per grid point, in C order of the dimensions
     error_bounds: np.ndarray  # (n_points, 2): initial-error magnitude drawn in [lo, hi]
     variants: list[dict] = None  # each variant's scenario overrides ([{}] without variants)
+    labels: list[str] = None  # each variant's label (["base"] without variants)
+    # the numeric keys (NUMERIC_KEYS) each variant's file or --set fixes: not piloted
+    fixed: list[frozenset] = None
 
     def __post_init__(self):
         if self.variants is None:
             self.variants = [{}]
+        if self.labels is None:
+            self.labels = ["base"] * len(self.variants)
+        if self.fixed is None:
+            self.fixed = [frozenset()] * len(self.variants)
 
     @property
     def n_variants(self) -> int:
@@ -166,8 +226,50 @@ class Study:
         return np.asarray(point) // (self.n_points // self.n_variants)
 
     def variant_scenario(self, variant: int) -> Scenario:
-        """A scenario of the variant: its static settings (``spec()``) are the variant's."""
+        """A scenario of the variant: its static settings (``spec()``) are the variant's, but for
+        its numerics (:meth:`variant_spec`)."""
         return self.scenarios[variant * (self.n_points // self.n_variants)]
+
+    def variant_points(self, variant: int) -> range:
+        per_variant = self.n_points // self.n_variants
+        return range(variant * per_variant, (variant + 1) * per_variant)
+
+    def scenario_numerics(self, variant: int) -> Numerics:
+        """The step and precision of the variant's scenarios (the pilot's reference)."""
+        sim = self.variant_scenario(variant).sim
+        return Numerics(sim.dt, sim.precision)
+
+    def numerics(self, variant: int) -> Numerics:
+        """What the variant runs at: its recorded ``numerics`` (a pilot's choice), else its
+        scenarios'."""
+        chosen = self.config.numerics.get(self.labels[variant])
+        if chosen is None:
+            return self.scenario_numerics(variant)
+        return Numerics(chosen.dt, chosen.precision)
+
+    def variant_spec(self, variant: int, save_trajectory: bool = False):
+        """The static settings of the variant's kernel, at its :meth:`numerics`."""
+        n = self.numerics(variant)
+        spec = self.variant_scenario(variant).spec(save_trajectory=save_trajectory)
+        return replace(spec, dt=n.dt, precision=n.precision)
+
+    def with_numerics(self, numerics: Mapping[str, Numerics]) -> Study:
+        """A copy that records the numerics of each variant label given (the others as
+        they are): what a pilot's choice makes of the study."""
+        chosen = dict(self.config.numerics)
+        for label, n in numerics.items():
+            chosen[label] = VariantNumerics(dt=n.dt, precision=n.precision)
+        config = self.config.model_copy(update={"numerics": chosen})
+        return replace(self, config=config)
+
+    @property
+    def needs_pilot(self) -> bool:
+        """Whether some variant's numerics are neither recorded nor fixed by the study, with
+        the pilot on."""
+        return self.config.pilot.enabled and any(
+            label not in self.config.numerics and self.fixed[v] != frozenset(NUMERIC_KEYS)
+            for v, label in enumerate(self.labels)
+        )
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -185,9 +287,12 @@ class Study:
     def metric_names(self) -> list[str]:
         return list(self.config.metrics or METRIC_UNITS)
 
-    def resolved(self) -> dict:
-        """The study as run: every default filled in (written to OUT/study.yaml)."""
+    def resolved(self, with_numerics: bool = True) -> dict:
+        """The study as run: every default filled in (written to OUT/study.yaml); without the
+        recorded ``numerics`` if not ``with_numerics`` (the study before its pilot)."""
         doc = self.config.model_dump(mode="json", exclude_none=True)
+        if not with_numerics or not doc["numerics"]:
+            doc.pop("numerics")
         doc["scenario"] = Scenario.model_validate(self.base).to_dict()
         doc.pop("base", None)
         doc["grid"] = {
@@ -195,14 +300,26 @@ class Study:
         }
         return doc
 
-    def digest(self) -> str:
-        """Hash of everything that determines the computed numbers.
+    def digest(self, with_numerics: bool = True) -> str:
+        """Hash of everything that determines the computed numbers: with the numerics the
+        variants run at where a pilot changed them, not with how they were chosen (``pilot``).
 
         Not chunking, not devices, and not the success thresholds, which are applied to the
         stored metrics after the run (:func:`quadjax.success`), unless the study refines: its
         thresholds then decide which cells get more seeds.
         """
-        doc = self.resolved()
+        doc = self.resolved(with_numerics)
+        doc.pop("pilot", None)
+        # a variant at its scenario's own numerics hashes as a study that never chose them
+        changed = {
+            label: recorded
+            for v, label in enumerate(self.labels)
+            if (recorded := doc.get("numerics", {}).get(label)) is not None
+            and Numerics(recorded["dt"], recorded["precision"]) != self.scenario_numerics(v)
+        }
+        doc.pop("numerics", None)
+        if changed:
+            doc["numerics"] = changed
         if self.config.refine is None:
             for name in declared_settings(SuccessCriterion):
                 doc["scenario"]["metrics"].pop(name, None)
@@ -288,6 +405,10 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
     dimensions = _dimensions(config, axes, source)
     axis_keys = {k for d in dimensions for k in d.values}
     variants, labels = _variants(config, axis_keys, source)
+    for label in config.numerics:
+        if label not in (labels or ["base"]):
+            valid = ", ".join(labels or ["base"])
+            raise ConfigError(f"{source}: numerics.{label}: not a variant; variants: {valid}")
     if variants:
         dimensions.insert(0, Dimension(VARIANT_DIMENSION, {VARIANT_DIMENSION: np.asarray(labels)}))
     scenarios, bounds = [], []
@@ -322,7 +443,17 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
         scenarios=scenarios,
         error_bounds=np.asarray(bounds, dtype=float),
         variants=variants or None,
+        labels=labels or None,
+        fixed=_fixed_numerics(config, variants or [{}]),
     )
+
+
+def _fixed_numerics(config: StudyConfig, variants: list[dict]) -> list[frozenset]:
+    """The numeric keys each variant fixes: given in the study's inline scenario (or by
+    ``--set``) or in the variant's overrides. The base file's values are the pilot's reference,
+    not a choice of the study's."""
+    inline = set(_flatten(expand_dotted_keys(dict(config.scenario)))) & set(NUMERIC_KEYS)
+    return [frozenset(inline | (set(overrides) & set(NUMERIC_KEYS))) for overrides in variants]
 
 
 def _variants(config: StudyConfig, axis_keys: set[str], source: str):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -46,8 +47,17 @@ def study_attrs(study: Study) -> dict:
         "study": resolved_yaml(study),
         "study_hash": study.digest(),
         "n_trajectories": study.n_trajectories,
-        **provenance_attrs(study.success_criterion(), precision()),
+        **provenance_attrs(study.success_criterion(), _precision(study)),
+        "numerics": json.dumps(
+            {label: asdict(study.numerics(v)) for v, label in enumerate(study.labels)}
+        ),
     }
+
+
+def _precision(study: Study) -> str:
+    """``float64``, ``float32``, or ``per variant`` when the variants differ."""
+    values = {precision(study.variant_spec(v)) for v in range(study.n_variants)}
+    return values.pop() if len(values) == 1 else "per variant (attribute numerics)"
 
 
 def noise_std_by_point(study: Study) -> np.ndarray:
@@ -168,7 +178,7 @@ def kept_trajectories(study: Study) -> xr.Dataset:
     per_variant = study.n_points // study.n_variants
     pieces = []
     for variant in range(study.n_variants):  # one program per variant, in grid order
-        spec = study.variant_scenario(variant).spec(save_trajectory=True)
+        spec = study.variant_spec(variant, save_trajectory=True)
         points = np.arange(variant * per_variant, (variant + 1) * per_variant)
         point, seed = np.repeat(points, keep), np.tile(np.arange(keep), per_variant)
         p = jax.tree.map(lambda leaf, point=point: leaf[point], params)

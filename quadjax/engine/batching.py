@@ -141,10 +141,19 @@ class DeviceSplit:
     def run(self, executables: list, inputs, n: int | None = None):
         """The outputs of ``inputs`` (padded to :attr:`size`), each device computing its slice,
         joined along the batch axis and cut to the first ``n`` rows (default: all)."""
-        pending = [
+        return self.collect(self.dispatch(executables, inputs), n)
+
+    def dispatch(self, executables: list, inputs) -> list:
+        """Start each device on its slice of ``inputs`` and return at once (JAX dispatches
+        asynchronously): :meth:`collect` waits for the outputs."""
+        return [
             executable(*jax.device_put(jax.tree.leaves(part), device))
             for executable, part, device in zip(executables, self.slices(inputs), self.devices)
         ]
+
+    @staticmethod
+    def collect(pending: list, n: int | None = None):
+        """The outputs :meth:`dispatch` started, joined and cut to the first ``n`` rows."""
         parts = jax.device_get(pending)
         joined = jax.tree.map(lambda *leaves: np.concatenate(leaves), *parts)
         return joined if n is None else jax.tree.map(lambda leaf: leaf[:n], joined)

@@ -22,7 +22,7 @@ def theorem1_quantities(study: Study, noise: bool = True, batch: int = 64) -> di
     """Theorem 1's quantities of every trajectory of a study, shaped (grid..., seed).
 
     With ``noise=False`` the same draws are simulated without sensor noise, as the proof
-    assumes. Also returns their ``success`` under the study's criterion, so that the certificate
+    assumes. The trajectories run at the scenario's step and precision (not a pilot's choice). Also returns their ``success`` under the study's criterion, so that the certificate
     can be compared with what happened. ``batch`` trajectories run at a time.
     """
     if study.n_variants > 1:
@@ -30,7 +30,13 @@ def theorem1_quantities(study: Study, noise: bool = True, batch: int = 64) -> di
             "Theorem 1 is evaluated on a study of one design; this one compares "
             f"{study.n_variants} variants (run it on each design's own study)"
         )
-    require_paper_observer(study.scenarios[0].spec().observer)
+    require_paper_observer(study.variant_spec(0).observer)
+    # At the scenario's own step and precision, whatever a pilot chose for the sweep: the
+    # certificate's eigenvalues and singular values are not statistics of a batch, and in 32
+    # bits this program did not finish (a 128-trajectory study of 1 s: not within 200 s, against
+    # 27 s in 64 bits).
+    study = study.with_numerics({label: study.scenario_numerics(v)
+                                 for v, label in enumerate(study.labels)})  # fmt: skip
     params = stacked_params(study)
     if not noise:
         params = eqx.tree_at(lambda p: p.noise_std, params, np.zeros_like(params.noise_std))

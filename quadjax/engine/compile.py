@@ -91,7 +91,7 @@ def exported_kernel(study: Study, example_args: tuple, variant: int = 0) -> Call
     config = study.config
     weights = config.initial_error.weights if config.initial_error is not None else None
     identity = (
-        study.variant_scenario(variant).spec(),
+        study.variant_spec(variant),
         outcome_names(study),
         weights,
         config.seed,

@@ -88,12 +88,19 @@ class TrajectoryEvaluator:
         )
 
     def _evaluate_variant(self, variant: int, point, seed) -> dict[str, np.ndarray]:
+        return self._dispatch_variant(variant, point, seed)()
+
+    def _dispatch_variant(self, variant: int, point, seed) -> Callable[[], dict]:
+        """Start the variant's trajectories; the returned function waits for their outcomes."""
         inputs = self.inputs(point, seed)
         if self.spmd:
             if variant not in self.kernels:
                 self.kernels[variant] = self._kernel(variant)
-            outcome = jax.device_get(self.kernels[variant](*jax.device_put(inputs, self.sharding)))
-            return {name: np.asarray(values)[: len(point)] for name, values in outcome.items()}
+            pending = self.kernels[variant](*jax.device_put(inputs, self.sharding))
+            return lambda: {
+                name: np.asarray(values)[: len(point)]
+                for name, values in jax.device_get(pending).items()
+            }
         if variant not in self.executables:
             example = self.split.slices(inputs)[0]
             if self.outputs is None:
@@ -102,13 +109,28 @@ class TrajectoryEvaluator:
                 kernel, treedef = self._kernel(variant), jax.tree.structure(example)
                 program = jax.jit(lambda *leaves: kernel(*jax.tree.unflatten(treedef, leaves)))
             self.executables[variant] = self.split.compile(program, example)
-        return self.split.run(self.executables[variant], inputs, len(point))
+        pending = self.split.dispatch(self.executables[variant], inputs)
+        return lambda: self.split.collect(pending, len(point))
+
+    def _pairs(self, start: int, stop: int):
+        index = np.arange(start, stop)
+        n_seeds = self.study.config.n_seeds
+        return index // n_seeds, index % n_seeds
 
     def evaluate(self, start: int, stop: int) -> dict[str, np.ndarray]:
         """Outcomes of the trajectories numbered start..stop-1 (C order of point, seed)."""
-        index = np.arange(start, stop)
-        n_seeds = self.study.config.n_seeds
-        return self.evaluate_pairs(index // n_seeds, index % n_seeds)
+        return self.evaluate_pairs(*self._pairs(start, stop))
+
+    def submit(self, start: int, stop: int) -> Callable[[], dict[str, np.ndarray]]:
+        """:meth:`evaluate` started without waiting: the returned function waits for the
+        outcomes, so the caller can store one chunk while the devices compute the next (a
+        chunk that spans two variants is computed at once)."""
+        point, seed = self._pairs(start, stop)
+        variant = self.study.variant_of_points(point)
+        if (variant == variant[0]).all():
+            return self._dispatch_variant(int(variant[0]), point, seed)
+        outcome = self.evaluate_pairs(point, seed)
+        return lambda: outcome
 
     def evaluate_all(self) -> dict[str, np.ndarray]:
         """Outcomes of every trajectory of the study, each shaped ``(grid..., seed, ...)``."""

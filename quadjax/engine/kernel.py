@@ -14,6 +14,7 @@ import numpy as np
 
 from ..analysis.success import CRITERION_INPUTS
 from ..config.study import Study
+from ..simulation.adjoint import floats_as
 from ..simulation.loop import SimulationResult, simulate_batch
 from ..simulation.metrics import SURVIVAL_METRICS
 from ..simulation.spec import ClosedLoopParams
@@ -53,13 +54,15 @@ def make_kernel(
     :class:`~quadjax.simulation.loop.SimulationResult` and drawn parameters (default: the
     :func:`outcome_names` of the metrics); ``save_trajectory`` keeps the records it may read.
     """
-    spec = study.variant_scenario(variant).spec(save_trajectory=save_trajectory)
+    spec = study.variant_spec(variant, save_trajectory=save_trajectory)
     names = outcome_names(study)
     setup = trajectory_setup(study)
     if outputs is None:
 
         def outputs(result, params):
-            return {name: result.metrics[name] for name in names}
+            # stored in JAX's default float whatever the precision: variants of one study at
+            # different precisions share one store
+            return {name: floats_as(result.metrics[name], float) for name in names}
 
     def kernel(params: ClosedLoopParams, error_bounds, seed_index):
         params, keys = jax.vmap(setup)(params, error_bounds, seed_index)

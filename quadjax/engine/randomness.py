@@ -15,6 +15,7 @@ import numpy as np
 
 from ..config.study import Study
 from ..model.linalg import dot
+from ..settings import DRAW_DTYPE
 from ..simulation.spec import ClosedLoopParams
 
 
@@ -23,14 +24,16 @@ def draw_trajectory(params: ClosedLoopParams, error_bounds, seed_index, study_ke
     """``(params, noise_key)`` of trajectory ``seed_index`` of the stream ``study_key``.
 
     With ``randomize_error``, X_hat0 = X0 + magnitude * (weights * d), d uniform on the unit
-    sphere, magnitude uniform in ``error_bounds``; every argument may be traced.
+    sphere, magnitude uniform in ``error_bounds``; every argument may be traced. The draws are
+    made in :data:`DRAW_DTYPE` and then converted, so that every precision sees the same ones.
     """
     key = jax.random.fold_in(study_key, seed_index)
     noise_key, direction_key, magnitude_key = jax.random.split(key, 3)
     if randomize_error:
-        direction = jax.random.normal(direction_key, (12,), params.X0.dtype)
+        dtype = params.X0.dtype
+        direction = jax.random.normal(direction_key, (12,), DRAW_DTYPE).astype(dtype)
         direction = direction / jnp.sqrt(dot(direction, direction))
-        u = jax.random.uniform(magnitude_key, (), params.X0.dtype)
+        u = jax.random.uniform(magnitude_key, (), DRAW_DTYPE).astype(dtype)
         magnitude = error_bounds[0] + (error_bounds[1] - error_bounds[0]) * u
         X_hat0 = params.X0 + magnitude * jnp.asarray(weights) * direction
         params = eqx.tree_at(lambda p: p.X_hat0, params, X_hat0)

@@ -24,6 +24,7 @@ from .assemble import assemble, base_outcomes, noise_std_by_point
 from .batching import per_device_count
 from .evaluator import TrajectoryEvaluator
 from .kernel import outcome_names
+from .pilot import PilotResult, choose_numerics, write_pilot
 from .refine import refine
 
 
@@ -34,6 +35,7 @@ class SweepReport:
     computed: int  # trajectories computed by this call (the rest were resumed)
     wall_time_s: float
     dataset_path: Path | None  # None on processes other than 0
+    pilot: PilotResult | None = None  # how the step and precision were chosen, if piloted
 
 
 def run_sweep(
@@ -44,6 +46,7 @@ def run_sweep(
     progress: bool | None = None,
     spmd: bool = False,
     on_chunk: Callable[[int], None] | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> SweepReport:
     """Run (or resume) a study into ``out``; raises ``store.StoreError`` on a conflicting ``out``.
 
@@ -53,6 +56,11 @@ def run_sweep(
     (``jax.sharding``) and compiled as one partitioned program. Results are bit-reproducible
     for a given chunk size, device count and ``spmd`` choice (a resumed sweep keeps its chunk
     size); other layouts agree to rounding (see :func:`quadjax.simulate_batch`).
+
+    A study whose step or precision is left to the pilot runs it first
+    (:mod:`quadjax.engine.pilot`, on process 0; reused when the study was piloted before) and
+    records the choice in ``OUT/study.yaml``, ``pilot.json`` and ``pilot.csv``; ``log`` gets its
+    lines (default: printed unless ``progress`` is False).
     """
     out = Path(out)
     process_index, process_count = jax.process_index(), jax.process_count()
@@ -60,6 +68,17 @@ def run_sweep(
     per_device = per_device_count(min(chunk_size, study.n_trajectories), len(devices))
     chunk_size = per_device * len(devices)  # a resumed sweep keeps the chunk size it started with
     n_total = study.n_trajectories
+    if log is None:
+        log = print if progress is not False else (lambda line: None)
+
+    pilot = None
+    if study.needs_pilot and process_index == 0:
+        study, pilot = choose_numerics(study, out, devices, chunk_size, log)
+    if study.needs_pilot:  # the other processes: the choice process 0 wrote
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices("quadjax-pilot-written")
+        study, pilot = choose_numerics(study, out, devices, chunk_size, log)
 
     with store.lock(out, process_index):
         manifest = store.open_output(
@@ -71,6 +90,12 @@ def run_sweep(
             force=force and process_index == 0,
             writer=process_index == 0,
         )
+        if pilot is not None and process_index == 0:
+            write_pilot(out, pilot)
+        if process_count > 1 and pilot is not None and process_index == 0:
+            from jax.experimental import multihost_utils
+
+            multihost_utils.sync_global_devices("quadjax-pilot-written")
         chunk_size = manifest["chunk_size"]
         n_chunks = math.ceil(n_total / chunk_size)
         names = outcome_names(study)
@@ -83,6 +108,8 @@ def run_sweep(
             runner = TrajectoryEvaluator(study, devices, chunk_size, spmd)
             computed = _run_chunks(runner, out, todo, names, progress, on_chunk)
         wall = time.perf_counter() - start_time
+        if pilot is not None and pilot.run_now:
+            wall += pilot.seconds  # the pilot's cost is part of the sweep's
         store.add_wall_time(out, process_index, wall)
 
     if process_count > 1:
@@ -104,7 +131,7 @@ def run_sweep(
                 store.add_wall_time(out, process_index, seconds)
                 wall += seconds
         dataset_path = assemble(study, out, n_chunks, chunk_size)
-    return SweepReport(out, n_total, computed, wall, dataset_path)
+    return SweepReport(out, n_total, computed, wall, dataset_path, pilot)
 
 
 def _run_chunks(runner: TrajectoryEvaluator, out: Path, todo: list[int], names, progress,
@@ -124,12 +151,25 @@ def _run_chunks(runner: TrajectoryEvaluator, out: Path, todo: list[int], names, 
         desc=study.config.name,
     )
     computed = 0
+
+    def finish(chunk, start, stop, outcome):
+        nonlocal computed
+        part = outcome()
+        store.write_part(out, chunk, {name: part[name] for name in names})
+        computed += stop - start
+        bar.update(stop - start)
+        if on_chunk is not None:
+            on_chunk(chunk)
+
     with bar:
+        # the next chunk is dispatched before the last one is stored: the devices compute
+        # while the host writes (at most two chunks in flight)
+        pending = None
         for chunk, (start, stop) in zip(todo, bounds):
-            part = runner.evaluate(start, stop)
-            store.write_part(out, chunk, {name: part[name] for name in names})
-            computed += stop - start
-            bar.update(stop - start)
-            if on_chunk is not None:
-                on_chunk(chunk)
+            started = (chunk, start, stop, runner.submit(start, stop))
+            if pending is not None:
+                finish(*pending)
+            pending = started
+        if pending is not None:
+            finish(*pending)
     return computed

@@ -108,7 +108,7 @@ def read_manifest(out: Path) -> dict:
 
 OWNED_ENTRIES = (
     MANIFEST, "study.yaml", "parts", "results.zarr", "summary.csv", "trajectories.nc",
-    "figures", "report.html", "theorem1.csv", ".theorem1.hash",
+    "figures", "report.html", "theorem1.csv", ".theorem1.hash", "pilot.json", "pilot.csv",
 )  # fmt: skip
 
 

@@ -32,6 +32,8 @@ import jax.numpy as jnp
 from jax.scipy.special import gammainc
 from jaxtyping import Array, Float, PRNGKeyArray
 
+from ..settings import DRAW_DTYPE
+
 SQRT3 = 3.0**0.5
 
 
@@ -97,14 +99,14 @@ def gust_sequence(
     """The gust velocity (m/s) at the ``n_samples`` sensor instants of one trajectory.
 
     Five filter states: one stage for x, two in cascade for each of y and z. Their normals are
-    drawn in 32 bits and converted (as the sensor noise's), so 32- and 64-bit runs see the same
-    draws. The gust statistics carry no gradient (they are not tunable).
+    drawn in :data:`~quadjax.settings.DRAW_DTYPE` and converted (as the sensor noise's), so 32-
+    and 64-bit runs see the same draws. The gust statistics carry no gradient (they are not tunable).
     """
     intensity, length_scale, airspeed = (
         jax.lax.stop_gradient(jnp.asarray(v, dtype)) for v in (intensity, length_scale, airspeed)
     )
     d = dryden_discretisation(intensity, length_scale, airspeed, period)
-    normals = jax.random.normal(key, (n_samples, 5), jnp.float32).astype(dtype)
+    normals = jax.random.normal(key, (n_samples, 5), DRAW_DTYPE).astype(dtype)
 
     def correlate(cholesky, n):  # (first stages, second stages) of x, y, z from 5 normals
         l11, l21, l22 = cholesky

@@ -10,6 +10,7 @@ import base64
 import html
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -18,6 +19,9 @@ import xarray as xr
 from ..analysis.cells import CellTable, clopper_pearson, grid_dims
 from ..analysis.success import success, valid_mask
 from ..simulation.divergence import DIVERGENCE_CHECKS, DIVERGENCE_REASONS
+
+if TYPE_CHECKING:
+    from ..engine.pilot import PilotResult
 
 # The report fits the page's width (a laptop's 1280 px and narrower): images scale to it, a wide
 # table scrolls inside its own box, long text wraps.
@@ -170,11 +174,13 @@ def write_report(
     figures: list[tuple[Path, str]],
     theorem1: pd.DataFrame | None = None,
     theorem1_summary: str | None = None,
+    pilot: PilotResult | None = None,
 ) -> Path:
     """Write the report of a results dataset to ``out`` (``RESULTS/report.html``).
 
     ``figures`` are (PNG path, sentence) pairs; ``theorem1`` the per-grid-point table of
-    :func:`quadjax.analysis.theorem1.certified_table`, with its summary sentence.
+    :func:`quadjax.analysis.theorem1.certified_table`, with its summary sentence; ``pilot`` the
+    pilot that chose the step and precision (``RESULTS/pilot.json``), if one ran.
     """
     out = Path(out)
     study_yaml = ds.attrs.get("study", "")
@@ -185,6 +191,7 @@ def write_report(
         {"item": "study hash", "value": ds.attrs.get("study_hash", "")},
         {"item": "versions", "value": ", ".join(f"{k} {v}" for k, v in versions.items())},
         {"item": "precision", "value": ds.attrs.get("precision", "")},
+        {"item": "step and precision by variant", "value": ds.attrs.get("numerics", "")},
         {"item": "wall time (s)", "value": f"{float(ds.attrs.get('wall_time_s', float('nan'))):.1f}"},
         {"item": "git commit", "value": ds.attrs.get("git_commit", "")},
         {"item": "success criterion", "value": ds.attrs.get("success_criterion", "")},
@@ -216,6 +223,30 @@ def write_report(
     else:
         parts.append(f"<p>{html.escape(theorem1_summary or '')}</p>")
         parts.append(table_html(theorem1))
+    parts.append("<h2>Step and precision</h2>")
+    numerics = html.escape(ds.attrs.get("numerics", ""))
+    if pilot is None:
+        parts.append(
+            f"<p>No pilot: each variant ran at the step and precision its scenario gives "
+            f"({numerics}).</p>"
+        )
+    else:
+        decisions = "; ".join(
+            f"{label}: {n['sim.dt'] * 1e3:g} ms, {n['sim.precision']}-bit ({pilot.reasons[label]})"
+            for label, n in pilot.numerics.items()
+        )
+        parts.append(
+            f"<p>{html.escape(decisions)}. The pilot ran {pilot.trajectories} trajectories in "
+            f"{pilot.seconds:.1f} s (<code>RESULTS/pilot.csv</code>): the candidates tried, "
+            "cheapest first, against the reference on the same seeds; the first accepted runs "
+            "the variant.</p>"
+        )
+        if pilot.rows:
+            table = pilot.table()
+            shown = ["variant", "dt", "precision", "cost", "pairs", "ref_only", "candidate_only",
+                     "p_value", "rate_shift", "worst_point_shift", "extra_divergences",
+                     "chosen", "reasons"]  # fmt: skip
+            parts.append(table_html(table[shown], ("variant", "reasons")))
     parts += [
         "<h2>Study</h2>",
         table_html(facts, ("item", "value")),

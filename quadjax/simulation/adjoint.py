@@ -103,12 +103,14 @@ class KeepStageInputs(AbstractAdjoint):
 
 
 def _float_as(leaf, dtype):
-    """A floating ``leaf`` cast to ``dtype``; any other (integers, booleans, float0 cotangents)
-    unchanged."""
+    """A floating ``leaf`` cast to ``dtype`` (``float``: JAX's default float); any other
+    (integers, booleans, float0 cotangents) unchanged."""
+    if dtype is float:
+        dtype = jnp.dtype(float)
     return leaf.astype(dtype) if jnp.issubdtype(leaf.dtype, jnp.floating) else leaf
 
 
-def _floats_as(tree, dtype):
+def floats_as(tree, dtype):
     """``tree`` with each floating leaf cast to ``dtype``."""
     return jax.tree.map(lambda leaf: _float_as(leaf, dtype), tree)
 
@@ -157,7 +159,7 @@ def period_keeping_stage_inputs(begin, end, field_from, spec, dtype=None):
         carry_at_sample, safe_state, held_output = begin(carry, inputs, params, state0)
         next_state, stage_inputs = integrate(safe_state, inputs, params, held_output)
         kept_dtype = dtype or jax.tree.leaves(stage_inputs)[0].dtype
-        kept = (carry, inputs, params, state0), _floats_as(stage_inputs, kept_dtype)
+        kept = (carry, inputs, params, state0), floats_as(stage_inputs, kept_dtype)
         return (end(carry_at_sample, next_state), None), kept
 
     @jax.custom_vjp
@@ -167,13 +169,13 @@ def period_keeping_stage_inputs(begin, end, field_from, spec, dtype=None):
     def backward(kept, cotangent):
         args, stage_inputs = kept
         kept_dtype = jax.tree.leaves(stage_inputs)[0].dtype
-        carry, inputs, params, state0 = _floats_as(args, kept_dtype)
+        carry, inputs, params, state0 = floats_as(args, kept_dtype)
         (carry_at_sample, safe_state, held_output), begin_pullback = jax.vjp(
             begin, carry, inputs, params, state0
         )
         # end is linear in next_state: any state stands in for it
         _, end_pullback = jax.vjp(end, carry_at_sample, safe_state)
-        ct_carry_at_sample, ct_next_state = end_pullback(_floats_as(cotangent[0], kept_dtype))
+        ct_carry_at_sample, ct_next_state = end_pullback(floats_as(cotangent[0], kept_dtype))
         with jax.numpy_rank_promotion("allow"):
             ct_safe_state, ct_solve = stage_pullback(
                 tableau, field_from(inputs.k * spec.period), stage_inputs,

@@ -28,8 +28,9 @@ from ..model.linalg import rows
 from ..model.plant import Disturbance, measured_output, plant_vector_field
 from ..model.reference import reference_derivatives
 from ..model.wind import gust_sequence
+from ..settings import DRAW_DTYPE
 from . import metrics as metrics_lib
-from .adjoint import PeriodParts
+from .adjoint import PeriodParts, floats_as
 from .divergence import divergence_reason, thrust_floor
 from .solvers import fixed_step_solve, stage_loop_solve
 from .spec import ClosedLoopParams, ClosedLoopState, FieldArgs, PeriodInputs, SimSpec
@@ -259,10 +260,10 @@ def sensor_noise(key: PRNGKeyArray, std, n_samples: int, dtype) -> Float[Array, 
     """Measurement noise $n_k$ on (x, y, z, psi) at every sample: ``std`` times standard normals
     (``std`` a scalar, or one per output).
 
-    The normals are drawn in 32 bits and then converted, so that 32- and 64-bit runs see the
-    same noise samples.
+    The normals are drawn in :data:`~quadjax.settings.DRAW_DTYPE` and then converted, so that
+    32- and 64-bit runs see the same noise samples.
     """
-    normals = jax.random.normal(key, (n_samples, 4), jnp.float32).astype(dtype)
+    normals = jax.random.normal(key, (n_samples, 4), DRAW_DTYPE).astype(dtype)
     return jnp.asarray(std)[..., None, :] * normals if jnp.ndim(std) else std * normals
 
 
@@ -305,8 +306,12 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
     bit-reproducible for a given batch size. Across batch sizes it agrees to rounding: XLA
     compiles vector loops whose fused multiply-adds depend on the batch shape and on a
     trajectory's place in it.
+
+    The solve runs in ``spec.precision`` (``params``' floating leaves are cast to it); at 32
+    bits the metrics are float32.
     """
-    dtype = params.X0.dtype
+    dtype = params.X0.dtype if spec.precision == 64 else spec.dtype
+    params = floats_as(params, dtype)
     period = spec.period
     noise = jax.vmap(lambda key, std: sensor_noise(key, std, spec.n_samples, dtype))(
         keys, params.output_noise_std

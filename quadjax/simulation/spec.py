@@ -14,7 +14,7 @@ the one table from a scenario's names to these classes is :data:`quadjax.config.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -63,6 +63,11 @@ class SimSpec:
         False, "true: the observer sees Y(t_k) + n_k held; false: Y(t) + n_k",
         section="sensor", yaml_type=bool,
     )  # fmt: skip
+    precision: int = setting(
+        64, "floating-point bits of the solve, 64 or 32 (the random draws are the same in "
+        "both); 64 runs in 32 where 64-bit floats are off (QUADJAX_X64=0)",
+        section="sim", yaml_type=Literal[64, 32],
+    )  # fmt: skip
     solver: AbstractMethod
     observer: AbstractObserver
     controller: AbstractController  # with its switching law
@@ -77,6 +82,11 @@ class SimSpec:
     @property
     def period(self) -> float:
         return 1.0 / self.rate_hz
+
+    @property
+    def dtype(self):
+        """The floating dtype of the solve: float32 at 32 bits, else JAX's default float."""
+        return jnp.dtype(jnp.float32) if self.precision == 32 else jnp.dtype(float)
 
     @property
     def n_samples(self) -> int:

@@ -7,8 +7,8 @@
 Writes ``benchmark.json`` and ``benchmark.md`` of this run alone into DIR (default
 results/benchmark), stamped with the commit, the date, the machine, the versions and the
 command line; they are rewritten after each section, so that a run cut off keeps what it
-measured, and list the sections not run. Sections, in order: throughput, designs, compile,
-demo, memory, work_precision, float32, tuning_gradient, baselines, and compare (only with
+measured, and list the sections not run. Sections, in order: throughput, designs,
+kernel_profile, sustained, compile, demo, memory, work_precision, float32, tuning_gradient, baselines, and compare (only with
 ``--compare REV``: this tree against commit REV, alternating, in the same run).
 
 JAX is set up as the command line does (64-bit unless ``QUADJAX_X64=0``, ``QUADJAX_CPU_DEVICES``
@@ -35,8 +35,8 @@ if not __package__:  # run as a script (python studies/benchmark, runpy.run_path
 from .common import Setup, jax_settings, solver_name  # noqa: E402
 
 SECTIONS = (
-    "throughput", "designs", "compile", "demo", "memory", "work_precision", "float32",
-    "tuning_gradient", "baselines", "compare",
+    "throughput", "designs", "kernel_profile", "sustained", "compile", "demo", "memory",
+    "work_precision", "float32", "tuning_gradient", "baselines", "compare",
 )  # fmt: skip
 ALIASES = {"startup": "compile", "gradient": "tuning_gradient"}  # the modules' names
 
@@ -102,8 +102,10 @@ def sections(args, setup: Setup) -> dict:
     from .designs import designs
     from .float32 import float32_mode
     from .gradient import tuning_gradient
+    from .kernel_profile import kernel_profile
     from .memory import sweep_memory
     from .startup import compile_times
+    from .sustained import sustained
     from .throughput import throughput
     from .work_precision import work_precision
 
@@ -112,6 +114,8 @@ def sections(args, setup: Setup) -> dict:
     return {
         "throughput": lambda: throughput(setup, batches),
         "designs": lambda: designs(setup, 64 if quick else 1024),
+        "kernel_profile": lambda: kernel_profile(setup, 64 if quick else 1024),
+        "sustained": lambda: sustained(setup, 4096 if quick else 100_000),
         "compile": lambda: compile_times(setup),
         "demo": lambda: demo_times(4 if quick else None),
         "memory": lambda: (

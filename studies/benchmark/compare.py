@@ -52,6 +52,19 @@ def sustained_rate(n_small, t_small, n_big, t_big) -> float | None:
     return (n_big - n_small) / (t_big - t_small) if t_big > t_small else None
 
 
+def _pilot(out: Path) -> dict | None:
+    """What the run's pilot chose and cost (``OUT/pilot.json``; None: no pilot, as before it
+    existed)."""
+    import json
+
+    path = out / "pilot.json"
+    if not path.exists():
+        return None
+    doc = json.loads(path.read_text())
+    return {"numerics": doc["numerics"], "reasons": doc["reasons"], "seconds": doc["seconds"],
+            "trajectories": doc["trajectories"]}  # fmt: skip
+
+
 def check_cli(tree: Path) -> None:
     """``quadjax/cli.py`` of ``tree`` has the ``main()`` that :mod:`.run_cli` calls."""
     source = (tree / "quadjax" / "cli.py").read_text()
@@ -116,7 +129,7 @@ def _compare(setup, rev, commit, tmp, rev_tree, big, repeats, precisions, sets) 
         for r in range(repeats):
             row = {}
             for label, root in trees.items():
-                walls = {}
+                walls, pilots = {}, {}
                 for n in sizes:
                     out = tmp / "out" / f"{bits}-{r}-{label}-{n}"
                     env = child_env(
@@ -131,6 +144,7 @@ def _compare(setup, rev, commit, tmp, rev_tree, big, repeats, precisions, sets) 
                     if not imported.is_relative_to(root.resolve()):
                         raise RuntimeError(f"the {label} tree's sweep imported {imported}")
                     walls[n] = wall
+                    pilots[n] = _pilot(out)
                     shutil.rmtree(out, ignore_errors=True)
                 t_small, t_big = walls[SMALL], walls[big]
                 row[label] = {
@@ -138,6 +152,7 @@ def _compare(setup, rev, commit, tmp, rev_tree, big, repeats, precisions, sets) 
                     "big_wall_s": t_big,
                     "startup_s": t_small,
                     "sustained_trajectories_per_s": sustained_rate(SMALL, t_small, big, t_big),
+                    "pilot": {str(n): pilots[n] for n in sizes},
                 }
             rates = [row[label]["sustained_trajectories_per_s"] for label in trees]
             row["ratio"] = rates[0] / rates[1] if None not in rates else None

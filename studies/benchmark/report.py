@@ -52,6 +52,29 @@ def markdown(report) -> str:
                   f"{r['trajectories_per_s'] / base:.2f} | {r['compile_s']:.1f} s |"
                   for r in report["designs"]]  # fmt: skip
         lines.append("")
+    if report.get("kernel_profile"):
+        lines += ["The sweep kernel on one device (section `kernel_profile`): the whole kernel, and "
+                  "the share of its time that the per-period work takes (the integration of each "
+                  "period replaced by a scaling of the state); the field evaluations per second "
+                  "follow from the rest:", "",
+                  "| step | precision | trajectories/s | per-period work | field evaluations/s |",
+                  "|---|---|---|---|---|"]  # fmt: skip
+        lines += [f"| {r['dt_ms']:g} ms | {r['precision']}-bit | {r['trajectories_per_s']:.0f} | "
+                  f"{r['per_period_share']:.0%} | {r['field_evaluations_per_s'] / 1e6:.2f} M |"
+                  for r in report["kernel_profile"]]  # fmt: skip
+        lines.append("")
+    if report.get("sustained"):
+        r = report["sustained"]
+        chosen = r["numerics"]
+        at = "" if chosen is None else (f" at the pilot's {chosen['sim.dt'] * 1e3:g} ms, "
+                                        f"{chosen['sim.precision']}-bit")  # fmt: skip
+        lines += [f"A default `quadjax sweep` of {r['n_trajectories']} trajectories{at} "
+                  f"(section `sustained`): {r['sustained_trajectories_per_s']:.0f} "
+                  f"trajectories/s from its first stored chunk to its last, "
+                  f"{r['sustained_over_raw']:.0%} of the same program's raw "
+                  f"{r['raw_trajectories_per_s']:.0f}/s on the same devices; "
+                  f"{r['wall_s']:.1f} s in all, the pilot's {r['pilot_s'] or 0:.1f} s "
+                  f"({r['pilot_trajectories'] or 0} trajectories) included.", ""]  # fmt: skip
     if report.get("compile"):
         c = report["compile"]
         lines += [f"A sweep of {c.get('n_trajectories', 64)} trajectories in a fresh process, from process start to the first "
@@ -61,7 +84,9 @@ def markdown(report) -> str:
                   f"A process that imports quadjax.cli alone takes {c['import_s']:.1f} s.", ""]  # fmt: skip
     if report.get("demo"):
         d = report["demo"]
-        seeds = "its shipped seeds per cell" if d["seeds"] is None else f"{d['seeds']} seeds per cell"
+        seeds = (
+            "its shipped seeds per cell" if d["seeds"] is None else f"{d['seeds']} seeds per cell"
+        )
         lines += [f"`quadjax demo` ({seeds}, one device per core), each a fresh process: "
                   f"{d['cold']['wall_s']:.0f} s with an empty compilation cache, "
                   f"{d['warm']['wall_s']:.0f} s with the cache it filled; peak memory "
@@ -199,6 +224,18 @@ def compare_lines(c) -> list[str]:
             lines.append(f"| {bits}-bit | {name} | {_spread(t['small_wall_s'], '.1f')} s | "
                          f"{_spread(t['big_wall_s'], '.1f')} s | "
                          f"{_spread(t['sustained_trajectories_per_s'], '.0f')} | {ratio} |")  # fmt: skip
+    for bits, p in c["precisions"].items():
+        for r, row in enumerate(p["rounds"]):
+            chosen = (row["current"].get("pilot") or {}).get(str(big))
+            if chosen is None:
+                continue
+            n = chosen["numerics"]["base"]
+            lines += ["", f"{bits}-bit round {r + 1}, this tree's {big}-seed sweep: "
+                      f"{n['sim.dt'] * 1e3:g} ms, {n['sim.precision']}-bit "
+                      f"({chosen['reasons']['base']}; its pilot: {chosen['trajectories']} "
+                      f"trajectories, {chosen['seconds']:.1f} s when it ran: round 1 runs it, "
+                      "later rounds read it from the cache)."]  # fmt: skip
+            break
     if any(value is None for p in c["precisions"].values() for value in p["ratio"]["values"]):
         lines += ["", "n/a: in some rounds the big sweep took no longer than the small one (the "
                   "difference was within the start-up's noise); more `--compare-seeds` resolve it."]  # fmt: skip

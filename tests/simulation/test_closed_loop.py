@@ -26,7 +26,6 @@ from quadjax.simulation.spec import FieldArgs
 
 from ..helpers import config, random_inputs, random_states, run, tree_allclose
 
-
 # The short runs' horizon: the tests below that need a run, not its length, share the programs
 # compiled for it (simulate_jit of one trajectory, and the batched loop).
 SHORT = ("sim.t_final=1.0", "metrics.transient=0.5")
@@ -360,7 +359,7 @@ def test_a_32_bit_loop_stays_32_bit_with_x64_on(design):
     """No constant of the model promotes a 32-bit loop to 64 bits (what a 32-bit reverse pass
     needs; a promotion would also change the loop's carry type, which scan refuses)."""
     cfg = config(*filter(None, [design]))
-    to_32 = functools.partial(adjoint._floats_as, dtype=jnp.float32)
+    to_32 = functools.partial(adjoint.floats_as, dtype=jnp.float32)
     params = broadcast(to_32(cfg.params()), 2)
     keys = jax.random.split(jax.random.key(0), 2)
     for spec in (
