@@ -68,13 +68,15 @@ def relative_cost(numerics: Numerics, reference: Numerics, period: float) -> flo
 
 
 def mcnemar_p_value(b: int, c: int) -> float:
-    """Two-sided exact McNemar p-value: ``min(b, c)`` in ``b + c`` fair coin flips."""
-    from scipy.stats import binom
+    """Two-sided exact McNemar p-value: ``min(b, c)`` in ``b + c`` fair coin flips (integer
+    arithmetic, exact before the final rounding)."""
+    from math import comb
 
     n = b + c
     if n == 0:
         return 1.0
-    return float(min(1.0, 2.0 * binom.cdf(min(b, c), n, 0.5)))
+    tail = sum(comb(n, k) for k in range(min(b, c) + 1))
+    return min(1.0, 2 * tail / 2**n)
 
 
 @dataclass
@@ -125,24 +127,43 @@ class PilotResult:
         rows = [CandidateRow(**row) for row in doc["rows"]]
         return cls(**{**doc, "rows": rows})
 
+    def records(self) -> list[dict]:
+        """One flat record per candidate tried (the columns of ``pilot.csv``)."""
+        columns = [f.name for f in fields(CandidateRow) if f.name not in ("metric_shifts",)]
+        names = list(dict.fromkeys(n for row in self.rows for n in row.metric_shifts))
+        records = []
+        for row in self.rows:
+            record = {name: getattr(row, name) for name in columns}
+            record["reasons"] = "; ".join(row.reasons)
+            record["flip_rate"] = row.flip_rate
+            for name in names:
+                median, q95 = row.metric_shifts.get(name, (float("nan"), float("nan")))
+                record[f"{name}_shift_median"] = median
+                record[f"{name}_shift_q95"] = q95
+            records.append(record)
+        return records
+
+    def columns(self) -> list[str]:
+        names = list(dict.fromkeys(n for row in self.rows for n in row.metric_shifts))
+        base = [f.name for f in fields(CandidateRow) if f.name != "metric_shifts"]
+        return [*base, "flip_rate", *(f"{n}_shift_{q}" for n in names for q in ("median", "q95"))]
+
     def table(self):
         """The table as a ``pandas.DataFrame`` (one row per candidate tried)."""
         import pandas as pd
 
-        records = []
-        for row in self.rows:
-            record = {k: v for k, v in asdict(row).items() if k not in ("metric_shifts", "reasons")}
-            record["flip_rate"] = row.flip_rate
-            for name, (median, q95) in row.metric_shifts.items():
-                record[f"{name}_shift_median"] = median
-                record[f"{name}_shift_q95"] = q95
-            record["reasons"] = "; ".join(row.reasons)
-            records.append(record)
-        columns = [f.name for f in fields(CandidateRow) if f.name != "metric_shifts"]
-        return pd.DataFrame(
-            records,
-            columns=list(dict.fromkeys([*columns, "flip_rate", *(records[0] if records else [])])),
-        )
+        return pd.DataFrame(self.records(), columns=self.columns())
+
+    def csv(self) -> str:
+        """The table as CSV text (``pilot.csv``), without pandas."""
+        import csv
+        import io
+
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=self.columns(), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(self.records())
+        return text.getvalue()
 
     def lines(self) -> list[str]:
         """The table for the console: one line per candidate."""
@@ -429,4 +450,4 @@ def read_pilot(out: Path) -> PilotResult | None:
 def write_pilot(out: Path, result: PilotResult) -> None:
     """``OUT/pilot.json`` (what a resumed study reads back) and ``OUT/pilot.csv`` (the table)."""
     store.atomic_write_bytes(out / "pilot.json", json.dumps(result.to_json(), indent=1).encode())
-    store.atomic_write_bytes(out / "pilot.csv", result.table().to_csv(index=False).encode())
+    store.atomic_write_bytes(out / "pilot.csv", result.csv().encode())

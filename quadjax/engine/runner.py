@@ -152,9 +152,8 @@ def _run_chunks(runner: TrajectoryEvaluator, out: Path, todo: list[int], names, 
     )
     computed = 0
 
-    def finish(chunk, start, stop, outcome):
+    def store_part(chunk, start, stop, part):
         nonlocal computed
-        part = outcome()
         store.write_part(out, chunk, {name: part[name] for name in names})
         computed += stop - start
         bar.update(stop - start)
@@ -162,14 +161,18 @@ def _run_chunks(runner: TrajectoryEvaluator, out: Path, todo: list[int], names, 
             on_chunk(chunk)
 
     with bar:
-        # the next chunk is dispatched before the last one is stored: the devices compute
-        # while the host writes (at most two chunks in flight)
+        # The devices compute the next chunk while the host stores the last one; one chunk at a
+        # time is in flight (two would share the devices' threads and their caches).
         pending = None
         for chunk, (start, stop) in zip(todo, bounds):
-            started = (chunk, start, stop, runner.submit(start, stop))
-            if pending is not None:
-                finish(*pending)
-            pending = started
+            if pending is None:
+                pending = (chunk, start, stop, runner.submit(start, stop))
+                continue
+            done_chunk, done_start, done_stop, outcome = pending
+            part = outcome()
+            pending = (chunk, start, stop, runner.submit(start, stop))
+            store_part(done_chunk, done_start, done_stop, part)
         if pending is not None:
-            finish(*pending)
+            done_chunk, done_start, done_stop, outcome = pending
+            store_part(done_chunk, done_start, done_stop, outcome())
     return computed
