@@ -1,7 +1,7 @@
 """Sustained against raw: a default ``quadjax sweep`` (``run_sweep``, pilot included) of
 ``n_trajectories`` one-point trajectories, its rate timed from the first stored chunk to the
-last, against the raw rate of the same program on the same devices (chunks evaluated back to
-back, nothing stored), measured before and after the sweep in the same process."""
+last, against the raw rate of the same program on the same devices (one chunk's inputs run back
+to back, nothing gathered or stored), measured after the sweep in the same process."""
 
 from __future__ import annotations
 
@@ -12,17 +12,28 @@ from pathlib import Path
 from .common import Setup
 
 
-def _raw_rate(evaluator, chunks: int) -> float:
+def _raw_rate(evaluator, repeats: int) -> float:
+    """The program alone: one chunk's inputs, built once, run ``repeats`` times back to back on
+    the devices (nothing gathered, stored or converted between runs); the best of three."""
+    import numpy as np
+
     size = evaluator.chunk_size
-    evaluator.evaluate(0, size)  # compiled or loaded, and warm
-    start = time.perf_counter()
-    for c in range(chunks):
-        evaluator.evaluate(c * size, (c + 1) * size)
-    return chunks * size / (time.perf_counter() - start)
+    n_seeds = evaluator.study.config.n_seeds
+    index = np.arange(size)
+    inputs = evaluator.inputs(index // n_seeds, index % n_seeds)
+    program = evaluator.executables[0]
+    evaluator.split.run(program, inputs)  # warm
+    best = float("inf")
+    for _ in range(3):
+        start = time.perf_counter()
+        for _ in range(repeats):
+            evaluator.split.run(program, inputs)
+        best = min(best, time.perf_counter() - start)
+    return repeats * size / best
 
 
 def sustained(setup: Setup, n_trajectories: int = 100_000, chunk_size: int = 1024,
-              raw_chunks: int = 8) -> dict:  # fmt: skip
+              raw_chunks: int = 4) -> dict:  # fmt: skip
     import jax
 
     from quadjax.config.study import load_study
@@ -50,6 +61,7 @@ def sustained(setup: Setup, n_trajectories: int = 100_000, chunk_size: int = 102
         n = pilot.numerics["base"]
         chosen = study.with_numerics({"base": Numerics(n["sim.dt"], n["sim.precision"])})
     evaluator = TrajectoryEvaluator(chosen, jax.local_devices(), chunk_size)
+    evaluator.evaluate(0, chunk_size)  # compiles (or loads) the program the sweep ran
     raw_after = _raw_rate(evaluator, raw_chunks)
     rate = (len(stored) - 1) * chunk_size / (stored[-1] - stored[0])
     result = {
