@@ -154,7 +154,7 @@ class StudyConfig(_Strict):
     keep_trajectories: Annotated[int, Field(ge=0)] = 0  # full trajectories of the first seeds
     refine: Refine | None = None  # adaptive seeds for undecided cells
     variants: list[dict[str, Any]] = []  # scenario overrides (and an optional name) per design
-    pilot: Pilot | bool = Pilot()  # false: no pilot (every variant at its scenario's numerics)
+    pilot: Pilot = Pilot()  # `pilot: false`: no pilot (every variant at its scenario's numerics)
     numerics: dict[str, VariantNumerics] = {}  # variant label -> chosen (written by the run)
 
     @model_validator(mode="before")

@@ -9,6 +9,7 @@ import pytest
 import xarray as xr
 import yaml
 
+from quadjax.config.files import ConfigError
 from quadjax.config.study import Numerics, Pilot, load_study
 from quadjax.engine import pilot
 from quadjax.engine.runner import run_sweep
@@ -161,6 +162,18 @@ def test_lagged_motors_keep_the_step_at_or_below_their_time_constant():
     lagged = load_study({"name": "m", "base": "paper.yaml", "axes": {"observer.theta": [1, 2]},
                          "scenario": {"plant.actuators": "lagged", "plant.motor_tau": 0.005}})  # fmt: skip
     assert max(n.dt for n in pilot.candidates(lagged, 0)) == 0.005
+
+
+def test_a_bad_pilot_setting_or_numerics_label_is_named_in_one_line():
+    base = {"name": "b", "axes": {"observer.theta": [1, 2]}}
+    with pytest.raises(
+        ConfigError, match=r"pilot\.pointz: unknown key; did you mean 'pilot\.points'"
+    ):
+        load_study({**base, "pilot": {"pointz": 3}})
+    with pytest.raises(ConfigError, match=r"pilot\.share: "):
+        load_study({**base, "pilot": {"share": 0.5}})
+    with pytest.raises(ConfigError, match="numerics.foo: not a variant; variants: base"):
+        load_study({**base, "numerics": {"foo": {"dt": 0.01, "precision": 32}}})
 
 
 def test_pilot_points_take_the_corners_then_spread_out():
