@@ -6,23 +6,9 @@ vector field's evaluations per second that the difference implies."""
 
 from __future__ import annotations
 
-import time
-
-from .common import Setup
+from .common import Setup, timed
 
 SETTINGS = ((0.0025, 64), (0.01, 64), (0.0025, 32), (0.01, 32))
-
-
-def _best(fn, args, repeats: int = 3) -> float:
-    import jax
-
-    jax.block_until_ready(fn(*args))
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def kernel_profile(setup: Setup, batch: int = 1024) -> list[dict]:
@@ -48,11 +34,11 @@ def kernel_profile(setup: Setup, batch: int = 1024) -> list[dict]:
         })  # fmt: skip
         evaluator = TrajectoryEvaluator(study, device, batch)
         args = jax.device_put(evaluator.inputs(np.zeros(batch, int), np.arange(batch)), device[0])
-        whole = _best(make_kernel(study), args)
+        whole = timed(make_kernel(study), *args, repeats=3)
         integrate = loop.integrate_period
         loop.integrate_period = per_period_only
         try:
-            per_period = _best(make_kernel(study), args)
+            per_period = timed(make_kernel(study), *args, repeats=3)
         finally:
             loop.integrate_period = integrate
         spec = study.variant_spec(0)
