@@ -21,10 +21,12 @@ from importlib import metadata as _metadata
 _EXPORTS = {
     "ClosedLoopParams": "simulation.spec",
     "ConfigError": "config.files",
+    "ConfigWarning": "config.files",
     "ConfigureError": "runtime",
     "DIVERGENCE_REASONS": "simulation.divergence",
-    "ResultsError": "api",
+    "ResultsError": "config.files",
     "Scenario": "config.scenario",
+    "SelectionError": "analysis.cells",
     "SimSpec": "simulation.spec",
     "SimulationResult": "simulation.loop",
     "Study": "config.study",

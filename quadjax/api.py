@@ -19,18 +19,15 @@ from .analysis.datasets import (
     trajectory_dataset,
 )
 from .analysis.success import NOISE_VARIABLE, success
+from .config.files import ResultsError
 from .config.scenario import Scenario
 from .config.study import Study, load_study
 from .engine.kernel import FLAG_VARIABLES
 from .engine.runner import run_sweep
-from .engine.store import FORMAT_VERSION
+from .engine.store import FORMAT_VERSION, MANIFEST, read_manifest
 from .runtime import precision
 from .simulation.divergence import DIVERGENCE_REASONS
 from .simulation.loop import simulate_jit
-
-
-class ResultsError(Exception):
-    """A results folder that cannot be opened (one-line message)."""
 
 
 def _scenario(scenario, overrides) -> Scenario:
@@ -169,6 +166,81 @@ def _check_format(ds: xr.Dataset, path: Path) -> None:
     )
 
 
+def folder_kind(path: str | Path) -> str:
+    """What a folder holds: ``sweep``, ``unfinished sweep``, ``run``, ``tuning``, ``missing``
+    or ``other`` (a sweep in an older results format is a ``sweep``: opening it says so)."""
+    path = Path(path)
+    if not path.exists():
+        return "missing"
+    if (path / "results.zarr").exists():
+        return "sweep"
+    if (path / MANIFEST).exists():
+        return "unfinished sweep"
+    if (path / "trajectory.nc").exists():
+        return "run"
+    if (path / "tune.yaml").exists() or (path / "checkpoints").is_dir():
+        return "tuning"
+    return "other"
+
+
+def _not_results(path: Path, kind: str, wanted: str) -> ResultsError:
+    """The one line for a folder that holds something else than ``wanted`` (``results``,
+    ``sweep`` or ``trajectories``)."""
+    if kind == "missing":
+        return ResultsError(f"{path}: no such results file or folder")
+    if kind == "unfinished sweep":
+        manifest = read_manifest(path)
+        parts = len(list((path / "parts").glob("chunk-*.npz")))
+        chunks = -(-manifest.get("n_trajectories", 0) // max(manifest.get("chunk_size", 1), 1))
+        return ResultsError(
+            f"{path}: an unfinished sweep ({parts} of {chunks} chunks done): finish it with "
+            f"quadjax sweep {path} (it resumes where it stopped)"
+        )
+    if kind == "tuning":
+        return ResultsError(
+            f"{path}: holds a tuning run (tune.yaml), not simulation results: its results are "
+            "tuned.yaml, history.csv and heldout.csv (quadjax.Scenario.from_yaml reads tuned.yaml)"
+        )
+    if kind == "run" and wanted != "results":
+        return ResultsError(
+            f"{path}: holds one run of a scenario (trajectory.nc), not a sweep: quadjax plot draws "
+            "a sweep's results (quadjax run wrote this run's figures beside it)"
+        )
+    if kind == "sweep" and wanted == "trajectories":
+        return ResultsError(
+            f"{path}: the sweep kept no trajectories (its study has keep_trajectories: 0); "
+            "set keep_trajectories and rerun the sweep to keep some"
+        )
+    return ResultsError(
+        f"{path}: holds no quadjax results (expected results.zarr of a sweep or trajectory.nc "
+        "of a run)"
+    )
+
+
+def _load_checked(path: Path, folder: Path) -> xr.Dataset:
+    """Load a store variable by variable, so that a damaged one is named with its remedy."""
+    remedy = (
+        f"rebuild it from the sweep's parts with quadjax sweep {folder} --repair"
+        if (folder / MANIFEST).exists()
+        else "rerun what wrote it"
+    )
+    try:
+        lazy = xr.open_zarr(path) if path.suffix == ".zarr" else xr.open_dataset(path)
+    except Exception as exc:  # any damage to the metadata: name the store
+        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ResultsError(f"{path}: cannot be opened ({detail}); {remedy}") from None
+    with lazy:
+        for name in list(lazy.variables):
+            try:
+                lazy[name].load()
+            except Exception as exc:  # a damaged chunk: a decompression or shape error
+                detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                raise ResultsError(
+                    f"{path}: variable {name!r} cannot be read ({detail}); {remedy}"
+                ) from None
+        return lazy.load()
+
+
 def open_results(path: str | Path, trajectories: bool = False) -> xr.Dataset:
     """Open a results folder as a dataset (loaded in memory).
 
@@ -178,31 +250,25 @@ def open_results(path: str | Path, trajectories: bool = False) -> xr.Dataset:
       the path of either file.
     - ``trajectories``: for a sweep, open its kept trajectories (``trajectories.nc``) instead.
 
-    **Returns:** the ``xarray.Dataset``. Raises :class:`ResultsError` for a folder that holds no
-    results, or results in a format this version does not read.
+    **Returns:** the ``xarray.Dataset``. Raises :class:`ResultsError`, one line naming the folder,
+    for a folder that holds something else (a tuning run, an unfinished sweep, nothing of
+    quadjax's: it says which), results in a format this version does not read, or a store that
+    cannot be read (it names the store, the variable and the remedy).
     """
     path = Path(path)
+    folder = path if path.is_dir() else path.parent
     if path.is_dir():
-        if trajectories:
-            candidates = [path / "trajectories.nc"]
-        else:
-            candidates = [path / "results.zarr", path / "trajectory.nc"]
-        found = next((c for c in candidates if c.exists()), None)
+        kind = folder_kind(path)
+        names = ["trajectories.nc"] if trajectories else ["results.zarr", "trajectory.nc"]
+        found = next((path / n for n in names if (path / n).exists()), None)
         if found is None:
-            names = " or ".join(c.name for c in candidates)
-            raise ResultsError(f"{path}: holds no {names} (not a finished quadjax results folder)")
+            raise _not_results(path, kind, "trajectories" if trajectories else "results")
         path = found
     if not path.exists():
         raise ResultsError(f"{path}: no such results file or folder")
-    try:
-        if path.suffix == ".zarr":
-            with xr.open_zarr(path) as lazy:
-                ds = lazy.load()
-        else:
-            with xr.open_dataset(path) as lazy:
-                ds = lazy.load()
-    except (OSError, ValueError, KeyError) as exc:
-        raise ResultsError(f"{path}: cannot be read ({exc})") from None
+    if path.suffix not in (".zarr", ".nc"):
+        raise ResultsError(f"{path}: not a results store (expected a .zarr folder or a .nc file)")
+    ds = _load_checked(path, folder)
     if path.suffix == ".zarr":
         _check_format(ds, path)
     elif "success_criterion" not in ds.attrs:
@@ -210,6 +276,15 @@ def open_results(path: str | Path, trajectories: bool = False) -> xr.Dataset:
             f"{path}: written by an older quadjax (no success criterion stored); rerun it"
         )
     return ds
+
+
+def open_sweep(path: str | Path) -> xr.Dataset:
+    """:func:`open_results` for a sweep's folder only (a run's folder is refused, saying so)."""
+    path = Path(path)
+    kind = folder_kind(path) if path.is_dir() else "sweep"
+    if kind not in ("sweep",):
+        raise _not_results(path, kind, "sweep")
+    return open_results(path)
 
 
 def plot(
@@ -241,11 +316,12 @@ def plot(
     to ``RESULTS/figures/``, the report to ``RESULTS/report.html``.
     """
     from .engine.pilot import read_pilot
-    from .plotting.heatmaps import plot_cells
+    from .plotting.heatmaps import check_plot_options, plot_cells
     from .plotting.report import describe, write_report
 
     results = Path(results)
-    ds = open_results(results)
+    ds = open_sweep(results)
+    check_plot_options(ds, x, y, metric, where, levels, confidence, fmt)  # before writing
     certificate = summary = None
     if theorem1:
         certificate, summary = theorem1_table(results, ds, max(levels))
@@ -260,8 +336,23 @@ def plot(
         (path.with_suffix(".png"), describe(table, quantity)) for path, table, quantity in made
     ]
     pilot = read_pilot(results)
-    report = write_report(ds, results / "report.html", captions, certificate, summary, pilot)
+    report = write_report(ds, results / "report.html", captions, certificate, summary, pilot,
+                          _unread_axes(results))  # fmt: skip
     return {"figures": paths, "report": report, "theorem1": certificate}
+
+
+def _unread_axes(results: Path) -> dict[str, list[str]]:
+    """The axes each variant of the folder's study does not read (empty if it cannot say)."""
+    import warnings
+
+    from .config.files import ConfigError, ConfigWarning
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConfigWarning)
+            return load_study(results / "study.yaml").unread_axes()
+    except ConfigError:
+        return {}
 
 
 def theorem1_table(results: Path, ds: xr.Dataset, level: float = 0.9):

@@ -140,10 +140,16 @@ def demo(
 
 @app.command()
 def sweep(
-    study: Annotated[Path, typer.Argument(help="Study YAML file.")],
+    study: Annotated[
+        Path, typer.Argument(help="Study YAML file, or a sweep's results folder (its study.yaml).")
+    ],
     set_: SetOption = None,
     out: Annotated[
-        Path | None, typer.Option(help="Output folder (default results/<name>).")
+        Path | None,
+        typer.Option(
+            help="Output folder (default results/<name>; a results folder given as "
+            "STUDY is its own)."
+        ),
     ] = None,
     chunk_size: Annotated[int, typer.Option(min=1, help="Trajectories per compiled batch.")] = 1024,
     force: Annotated[
@@ -161,12 +167,24 @@ def sweep(
         bool,
         typer.Option("--refine", help="Add seeds to undecided cells (the study's refine: key)."),
     ] = False,
+    repair: Annotated[
+        bool,
+        typer.Option(
+            "--repair",
+            help="Check OUT's parts and stores; recompute only what is damaged or missing.",
+        ),
+    ] = False,
 ) -> None:
     """Run a Monte-Carlo study; resume it if OUT already holds part of it."""
     from .config.files import ConfigError
     from .config.study import load_study
-    from .engine.store import StoreError
+    from .engine.store import MANIFEST, StoreError
 
+    if study.is_dir():
+        if not (study / "study.yaml").exists() or not (study / MANIFEST).exists():
+            _fail(f"{study}: holds no sweep (no study.yaml and {MANIFEST}); give a study file")
+        out = out or study
+        study = study / "study.yaml"
     try:
         spec = load_study(study, set_ or [])
         if refine and spec.config.refine is None:
@@ -180,7 +198,8 @@ def sweep(
 
     out = out or Path("results") / spec.config.name
     try:
-        report = run_sweep(spec, out, chunk_size=chunk_size, force=force, spmd=spmd)
+        report = run_sweep(spec, out, chunk_size=chunk_size, force=force, spmd=spmd,
+                           repair=repair)  # fmt: skip
     except StoreError as exc:
         _fail(str(exc))
     except KeyboardInterrupt:
@@ -190,6 +209,8 @@ def sweep(
             err=True,
         )
         raise typer.Exit(130) from None
+    for line in report.repaired or []:
+        typer.echo(f"repair: {line}")
     rate = report.computed / report.wall_time_s if report.computed else float("nan")
     typer.echo(
         f"{spec.config.name}: {report.n_trajectories} trajectories "
@@ -297,11 +318,11 @@ def plot(
     for item in where or []:
         key, sep, value = item.partition("=")
         try:
-            fixed[key.strip()] = float(value)
+            float(value)
         except ValueError:
             if key.strip() != "variant":
                 _fail(f"--where {item}: expected key=number (or variant=LABEL)")
-            fixed["variant"] = value.strip()
+        fixed[key.strip()] = value.strip()  # as typed: an error message quotes it
         if not sep:
             _fail(f"--where {item}: expected key=number")
     if format_ not in ("png", "svg", "pdf"):
@@ -345,6 +366,9 @@ def validate(
                 f"{path}: ok: study {spec.config.name!r}, {shape} x {spec.config.n_seeds} seeds "
                 f"= {spec.n_trajectories} trajectories"
             )
+            for label, keys in spec.unread_axes().items():
+                if keys and spec.n_variants > 1:
+                    typer.echo(f"  variant {label} does not read the axes {', '.join(keys)}")
         else:
             load_scenario(path, set_ or [])
             typer.echo(f"{path}: ok: scenario")
@@ -370,7 +394,24 @@ def bench(ctx: typer.Context) -> None:
     _fail("studies/benchmark/ not found: run quadjax bench from a quadjax source checkout")
 
 
+_default_showwarning = None
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    from .config.files import ConfigWarning
+
+    if issubclass(category, ConfigWarning):
+        print(f"quadjax: warning: {message}", file=sys.stderr)
+    else:
+        _default_showwarning(message, category, filename, lineno, file, line)
+
+
 def main() -> None:
+    import warnings
+
+    global _default_showwarning
+    _default_showwarning = warnings.showwarning
+    warnings.showwarning = _one_line_warning
     try:
         app()
     except KeyboardInterrupt:

@@ -151,8 +151,12 @@ def test_changing_a_threshold_needs_no_rerun_and_no_compilation(swept):
     np.testing.assert_array_equal(strict.values, direct_success(ds, 0.001, 0.0, *args[2:]))
     assert int(loose.sum()) > int(default.sum()) >= int(strict.sum())
     assert not bool(strict.any())
-    with pytest.raises(TypeError, match="unknown success threshold"):
+    with pytest.raises(quadjax.ConfigError, match="unknown success threshold position_tolerance"):
         quadjax.success(ds, position_tolerance=1.0)
+    with pytest.raises(quadjax.ConfigError, match="position_tol: must be a finite number greater"):
+        quadjax.success(ds, position_tol=-1.0)
+    with pytest.raises(quadjax.ResultsError, match="lacks position_rms_window"):
+        quadjax.success(ds.drop_vars("position_rms_window"))
 
 
 def test_thresholds_are_not_part_of_the_study_hash(study_file):
@@ -198,5 +202,5 @@ def test_results_of_an_older_version_are_refused(swept, tmp_path):
         quadjax.ResultsError, match=r"written by quadjax 0.0.9 \(results format 1\)"
     ):
         quadjax.open_results(tmp_path / "old")
-    with pytest.raises(quadjax.ResultsError, match="holds no results.zarr or trajectory.nc"):
+    with pytest.raises(quadjax.ResultsError, match="holds no quadjax results"):
         quadjax.open_results(tmp_path)

@@ -17,13 +17,14 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
+from ..config.files import ConfigError
 from .success import success, valid_mask
 
 LABELS = ("fails", "undecided", "holds")
 VARIANT = "variant"  # a study's categorical dimension of designs: never pooled
 
 
-class SelectionError(ValueError):
+class SelectionError(ConfigError, ValueError):
     """A bad axis, metric or selection; its message lists the valid names."""
 
 

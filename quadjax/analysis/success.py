@@ -65,14 +65,25 @@ class SuccessCriterion:
 
     def replace(self, **thresholds) -> SuccessCriterion:
         """A copy with some thresholds changed; unknown names raise ``TypeError``."""
+        from ..config.files import ConfigError
+
         unknown = set(thresholds) - set(declared_settings(type(self)))
         if unknown:
             valid = ", ".join(declared_settings(type(self)))
-            raise TypeError(f"unknown success threshold(s) {sorted(unknown)}; valid: {valid}")
+            raise ConfigError(
+                f"unknown success threshold {', '.join(sorted(unknown))}; valid: {valid}"
+            )
         for name, value in thresholds.items():
             bounds = declared_settings(type(self))[name].bounds
-            if not (np.isfinite(value) and _within(value, bounds)):
-                raise ValueError(f"success threshold {name} = {value!r} is out of range {bounds}")
+            try:
+                ok = np.isfinite(value) and _within(value, bounds)
+            except TypeError:
+                ok = False
+            if not ok:
+                said = " and ".join(f"{_WORDS[k]} {b:g}" for k, b in bounds.items() if k in _WORDS)
+                raise ConfigError(
+                    f"success threshold {name}: must be a finite number {said} (got {value!r})"
+                )
         return dataclasses.replace(self, **{k: float(v) for k, v in thresholds.items()})
 
     def to_json(self) -> str:
@@ -97,6 +108,9 @@ class SuccessCriterion:
             )
             & (values["peak_tilt"] <= self.tilt_max)
         )
+
+
+_WORDS = {"gt": "greater than", "ge": "at least", "lt": "less than", "le": "at most"}
 
 
 def _within(value, bounds) -> bool:
@@ -137,9 +151,14 @@ def success(
     refined sweep, the seeds a cell does not have (``valid`` False) are False: divide by
     :func:`valid_mask` for rates.
     """
+    from ..config.files import ResultsError
+
     missing = [name for name in (*CRITERION_INPUTS, NOISE_VARIABLE) if name not in dataset]
     if missing:
-        raise ValueError(f"the dataset lacks {missing}, which the success criterion needs")
+        raise ResultsError(
+            f"the dataset lacks {', '.join(missing)}, which the success criterion needs (open "
+            "a sweep's or a run's results with quadjax.open_results)"
+        )
     criterion = (criterion or criterion_of(dataset)).replace(**thresholds)
     result = criterion.evaluate(dataset, dataset[NOISE_VARIABLE]) & valid_mask(dataset)
     result.name = "success"

@@ -134,3 +134,38 @@ def choice_names(spec) -> dict[str, str]:
         instance = getattr(spec, choice.field) if choice.field else spec.controller.switching
         names[choice.key] = choice.name_of(instance)
     return names
+
+
+# Settings that only some designs read: setting key -> (choice key, the names that read it). A
+# value given for a design that does not read it changes nothing; the loaders say so.
+READ_ONLY_BY: dict[str, tuple[str, tuple[str, ...]]] = {
+    **dict.fromkeys(("plant.omega_min", "plant.omega_max"),
+                    ("plant.actuators", ("limited", "lagged"))),
+    "plant.motor_tau": ("plant.actuators", ("lagged",)),
+    **dict.fromkeys(("plant.drag", "disturbance.gust_intensity", "disturbance.gust_length_scale",
+                     "disturbance.gust_airspeed"), ("plant.aerodynamics", ("linear",))),
+    "observer.theta": ("observer.kind", ("riccati", "high_gain")),
+    "observer.S0": ("observer.kind", ("riccati",)),
+    **dict.fromkeys(("observer.ekf_accel_noise", "observer.ekf_angular_accel_noise",
+                     "observer.ekf_measurement_noise", "observer.ekf_initial_std"),
+                    ("observer.kind", ("ekf",))),
+    "controller.k0": ("controller.switching", ("tanh", "sat")),
+    **dict.fromkeys(("controller.k2_xi", "controller.k2_psi"),
+                    ("controller.kind", ("super_twisting",))),
+    **dict.fromkeys(("controller.pole_integral_xi", "controller.pole_integral_psi"),
+                    ("controller.kind", ("integral",))),
+    **dict.fromkeys(("reference.radius", "reference.angular_rate", "reference.yaw_rate"),
+                    ("reference.kind", ("helix", "figure8"))),
+    "reference.climb_rate": ("reference.kind", ("helix",)),
+}  # fmt: skip
+
+
+def unread_by(key: str, names: Mapping[str, str]) -> str | None:
+    """Why the design named by ``names`` (choice key -> name) does not read the setting ``key``
+    (None when it does), e.g. ``not read with plant.aerodynamics: none (only with linear)``."""
+    if key not in READ_ONLY_BY:
+        return None
+    choice, readers = READ_ONLY_BY[key]
+    if names[choice] in readers:
+        return None
+    return f"not read with {choice}: {names[choice]} (only with {' or '.join(readers)})"

@@ -12,6 +12,7 @@ scenario.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Union, get_args, get_origin
@@ -36,11 +37,13 @@ from ..model.reference import ReferenceParams
 from ..settings import Setting, declared_settings
 from ..simulation.metrics import MetricSettings
 from ..simulation.spec import ClosedLoopParams, SimSpec
-from .choices import CHOICES, choice_class, spec_choices
+from .choices import CHOICES, choice_class, spec_choices, unread_by
 from .files import (
     ConfigError,
+    ConfigWarning,
     InvalidKey,
     apply_overrides,
+    expand_dotted,
     expand_dotted_keys,
     read_yaml,
     validate_mapping,
@@ -271,7 +274,7 @@ def _mapping(scenario_like: Any, source: str) -> dict:
         raise ConfigError(
             f"{source}: expected a mapping of keys, not {type(scenario_like).__name__}"
         )
-    return expand_dotted_keys(dict(scenario_like))
+    return expand_dotted(dict(scenario_like), source)
 
 
 class Scenario(_ScenarioFields):
@@ -302,9 +305,15 @@ class Scenario(_ScenarioFields):
     def from_mapping(
         cls, data: Mapping | None, source: str = "<mapping>", overrides: list[str] = ()
     ) -> Scenario:
-        """A scenario from a mapping of nested or dotted keys, with ``key=value`` overrides."""
+        """A scenario from a mapping of nested or dotted keys, with ``key=value`` overrides.
+
+        A setting the chosen designs do not read (a nonzero ``plant.drag`` with
+        ``aerodynamics: none``) gives a :class:`~quadjax.ConfigWarning` naming it."""
         data = apply_overrides(_mapping(data or {}, source), list(overrides), source)
-        return validate_mapping(data, source, cls)
+        scenario = validate_mapping(data, source, cls)
+        for line in scenario.unread_settings():
+            warnings.warn(ConfigWarning(f"{source}: {line}"), stacklevel=2)
+        return scenario
 
     @classmethod
     def from_yaml(cls, path: str | Path, overrides: list[str] = ()) -> Scenario:
@@ -346,7 +355,7 @@ class Scenario(_ScenarioFields):
                 data[section] = {**current, **values}
             else:
                 data[section] = values
-        return type(self).from_mapping(data, "<replace>")
+        return validate_mapping(_mapping(data, "<replace>"), "<replace>", type(self))
 
     # -- output ---------------------------------------------------------------------------
     def to_dict(self, only_set: bool = False) -> dict:
@@ -418,8 +427,26 @@ class Scenario(_ScenarioFields):
             name: self._section(declared.section)[declared.key or name]
             for name, declared in declared_settings(SimSpec).items()
         }
-        names = {key: self._section(choice.section)[choice.name] for key, choice in CHOICES.items()}
-        return SimSpec(**values, **spec_choices(names), save_trajectory=save_trajectory)
+        return SimSpec(
+            **values, **spec_choices(self.choice_names()), save_trajectory=save_trajectory
+        )
+
+    def choice_names(self) -> dict[str, str]:
+        """The names of the scenario's designs: choice key -> name (``observer.kind: riccati``)."""
+        return {key: self._section(choice.section)[choice.name] for key, choice in CHOICES.items()}
+
+    def unread_settings(self) -> list[str]:
+        """``key: why`` for every setting given with a value other than its default that the
+        chosen designs do not read (a nonzero ``plant.drag`` with ``aerodynamics: none``)."""
+        given = _leaf_values(self.to_dict(only_set=True))
+        defaults = _leaf_values(Scenario().to_dict())
+        names = self.choice_names()
+        lines = []
+        for key, value in given.items():
+            why = unread_by(key, names)
+            if why is not None and value != defaults.get(key):
+                lines.append(f"{key}: {value} is {why}")
+        return lines
 
 
 def valid_scenario_keys() -> list[str]:
@@ -440,6 +467,16 @@ def static_keys() -> set[str]:
         | set(CHOICES)
         | {"seed"}
     )
+
+
+def _leaf_values(mapping: Mapping, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in mapping.items():
+        if isinstance(value, Mapping):
+            out.update(_leaf_values(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
 
 
 def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> Scenario:

@@ -49,6 +49,7 @@ from .files import (
     ConfigError,
     InvalidKey,
     apply_file_overrides,
+    expand_dotted,
     expand_dotted_keys,
     read_yaml,
     set_dotted,
@@ -229,6 +230,21 @@ class Study:
         """A scenario of the variant: its static settings (``spec()``) are the variant's, but for
         its numerics (:meth:`variant_spec`)."""
         return self.scenarios[variant * (self.n_points // self.n_variants)]
+
+    def axis_keys(self) -> list[str]:
+        """Every scenario key moving along a grid dimension."""
+        return [key for dim in self.dimensions for key in dim.values if key in _SCENARIO_KEYS]
+
+    def unread_axes(self) -> dict[str, list[str]]:
+        """Variant label -> the axis keys its designs do not read (an EKF ignores
+        ``observer.theta``): legal in a comparison of designs, said in the report."""
+        from .choices import unread_by
+
+        unread = {}
+        for variant, label in enumerate(self.labels):
+            names = self.variant_scenario(variant).choice_names()
+            unread[label] = [key for key in self.axis_keys() if unread_by(key, names)]
+        return unread
 
     def variant_points(self, variant: int) -> range:
         per_variant = self.n_points // self.n_variants
@@ -435,7 +451,7 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
                 ) from None
             raise _grid_point_error(exc, source, axis_keys) from None
         bounds.append(point_bounds)
-    return Study(
+    study = Study(
         config=config,
         source=source,
         base=base,
@@ -446,6 +462,34 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
         labels=labels or None,
         fixed=_fixed_numerics(config, variants or [{}]),
     )
+    _warn_unread(study)
+    return study
+
+
+def _warn_unread(study: Study) -> None:
+    """One warning line for each setting or axis that no variant's design reads (one that only
+    some variants ignore is a comparison of designs: the report names it)."""
+    import warnings
+
+    from .files import ConfigWarning
+
+    axes = set(study.axis_keys())
+    per_variant = []
+    for variant in range(study.n_variants):
+        lines = study.variant_scenario(variant).unread_settings()
+        per_variant.append({line.split(":", 1)[0]: line for line in lines})
+    for key, line in per_variant[0].items():
+        if key not in axes and all(key in unread for unread in per_variant):
+            warnings.warn(ConfigWarning(f"{study.source}: {line}"), stacklevel=3)
+    unread_axes = study.unread_axes()
+    for key in study.axis_keys():
+        if all(key in keys for keys in unread_axes.values()):
+            names = study.variant_scenario(0).choice_names()
+            from .choices import unread_by
+
+            warnings.warn(
+                ConfigWarning(f"{study.source}: axes.{key}: {unread_by(key, names)}: the axis "
+                              "changes nothing"), stacklevel=3)  # fmt: skip
 
 
 def _fixed_numerics(config: StudyConfig, variants: list[dict]) -> list[frozenset]:
@@ -466,7 +510,10 @@ def _variants(config: StudyConfig, axis_keys: set[str], source: str):
         name = entry.pop("name", None)
         if name is not None and (not isinstance(name, str) or not name):
             raise ConfigError(f"{where}.name: must be a non-empty string")
-        flat = _flatten(expand_dotted_keys(entry))
+        try:
+            flat = _flatten(expand_dotted_keys(entry))
+        except InvalidKey as exc:
+            raise ConfigError(f"{where}.{exc.key}: {exc.message}") from None
         for key in flat:
             if key in axis_keys:
                 raise ConfigError(f"{where}.{key}: already an axis of the study")
@@ -521,8 +568,12 @@ def base_scenario(base_file: str | None, inline: Mapping, path: Path, source: st
         base_data = read_yaml(base_path) or {}
         if not isinstance(base_data, dict):
             raise ConfigError(f"{base_path}: the file must hold a mapping of keys")
-        base = expand_dotted_keys(base_data)
+        base = expand_dotted(base_data, str(base_path))
         validate_mapping(base, str(base_path), Scenario)
+    try:
+        expand_dotted_keys(dict(inline))  # a setting given twice is refused
+    except InvalidKey as exc:
+        raise ConfigError(f"{source}: scenario.{exc.key}: {exc.message}") from None
     for key, value in inline.items():
         base = set_dotted(base, key, value)
     base = expand_dotted_keys(base)

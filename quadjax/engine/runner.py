@@ -36,6 +36,7 @@ class SweepReport:
     wall_time_s: float
     dataset_path: Path | None  # None on processes other than 0
     pilot: PilotResult | None = None  # how the step and precision were chosen, if piloted
+    repaired: list[str] | None = None  # with ``repair``: what was found damaged and redone
 
 
 def run_sweep(
@@ -47,6 +48,7 @@ def run_sweep(
     spmd: bool = False,
     on_chunk: Callable[[int], None] | None = None,
     log: Callable[[str], None] | None = None,
+    repair: bool = False,
 ) -> SweepReport:
     """Run (or resume) a study into ``out``; raises ``store.StoreError`` on a conflicting ``out``.
 
@@ -61,6 +63,10 @@ def run_sweep(
     (:mod:`quadjax.engine.pilot`, on process 0; reused when the study was piloted before) and
     records the choice in ``OUT/study.yaml``, ``pilot.json`` and ``pilot.csv``; ``log`` gets its
     lines (default: printed unless ``progress`` is False).
+
+    With ``repair``, ``out`` must hold this study already: its parts are checked (a damaged or
+    missing one is recomputed, and only those), ``results.zarr``, ``summary.csv`` and a damaged
+    ``trajectories.nc`` are rebuilt, and ``SweepReport.repaired`` says what was found.
     """
     out = Path(out)
     process_index, process_count = jax.process_index(), jax.process_count()
@@ -71,6 +77,13 @@ def run_sweep(
     if log is None:
         log = print if progress is not False else (lambda line: None)
 
+    repaired = None
+    if repair:
+        if not store.read_manifest(out):
+            raise store.StoreError(f"{out}: holds no sweep to repair (no {store.MANIFEST})")
+        if force:
+            raise store.StoreError(f"{out}: --repair keeps what is sound; it cannot --force")
+        repaired = []
     pilot = None
     if study.needs_pilot and process_index == 0:
         study, pilot = choose_numerics(study, out, devices, chunk_size, log)
@@ -101,6 +114,15 @@ def run_sweep(
         names = outcome_names(study)
         mine = [c for c in range(n_chunks) if c % process_count == process_index]
         todo = [c for c in mine if not store.has_part(out, c, names)]
+        if repaired is not None:
+            redo = sum(min(chunk_size, n_total - c * chunk_size) for c in todo)
+            repaired.append(
+                f"parts: {len(todo)} of {len(mine)} damaged or missing, recomputed now "
+                f"({redo} trajectories)"
+                if todo
+                else f"parts: all {len(mine)} sound"
+            )
+            repaired.extend(store.damaged_outputs(out) if process_index == 0 else [])
         start_time = time.perf_counter()
         computed = 0
         runner = None
@@ -131,7 +153,7 @@ def run_sweep(
                 store.add_wall_time(out, process_index, seconds)
                 wall += seconds
         dataset_path = assemble(study, out, n_chunks, chunk_size)
-    return SweepReport(out, n_total, computed, wall, dataset_path, pilot)
+    return SweepReport(out, n_total, computed, wall, dataset_path, pilot, repaired)
 
 
 def _run_chunks(runner: TrajectoryEvaluator, out: Path, todo: list[int], names, progress,

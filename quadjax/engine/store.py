@@ -245,6 +245,40 @@ def has_part(out: Path, chunk: int, names: list[str]) -> bool:
         return False
 
 
+def damaged_outputs(out: Path) -> list[str]:
+    """Check a finished sweep's assembled files before a repair rebuilds them: one line each.
+
+    ``results.zarr`` and ``summary.csv`` are always rebuilt from the parts; a damaged
+    ``trajectories.nc`` is removed here, so that it is computed again.
+    """
+    import xarray as xr
+
+    lines = []
+    for name in ("results.zarr", "trajectories.nc"):
+        path = out / name
+        if not path.exists():
+            continue
+        bad = None
+        try:
+            with xr.open_zarr(path) if name.endswith(".zarr") else xr.open_dataset(path) as ds:
+                for variable in list(ds.variables):
+                    try:
+                        ds[variable].load()
+                    except Exception:  # a damaged chunk of any kind
+                        bad = f"variable {variable!r} damaged"
+                        break
+        except Exception:  # damaged metadata
+            bad = "cannot be opened"
+        if bad is None:
+            lines.append(f"{name}: sound")
+        elif name == "trajectories.nc":
+            path.unlink()
+            lines.append(f"{name}: {bad}; computed again")
+        else:
+            lines.append(f"{name}: {bad}; rebuilt from the parts")
+    return lines
+
+
 def add_wall_time(out: Path, process_index: int, seconds: float) -> None:
     path = out / f"timing-{process_index}.json"
     try:

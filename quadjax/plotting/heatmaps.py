@@ -26,7 +26,15 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from ..analysis.cells import VARIANT, CellTable, cell_table, dim_of, grid_dims
+from ..analysis.cells import (
+    VARIANT,
+    CellTable,
+    SelectionError,
+    cell_table,
+    dim_of,
+    grid_dims,
+    select,
+)
 from ..analysis.datasets import metric_units
 
 DPI = 120
@@ -513,6 +521,63 @@ def line_figure(ds: xr.Dataset, table: CellTable, quantity: str) -> Figure:
     return figure
 
 
+def plan_figures(
+    ds: xr.Dataset,
+    x: str | None = None,
+    y: str | None = None,
+    metric: str | None = None,
+    where: Mapping[str, float] | None = None,
+    levels: Sequence[float] = (0.5, 0.9),
+    confidence: float = 0.95,
+    fmt: str = "png",
+    also: Sequence[str] = (),
+    **thresholds,
+) -> list[tuple[CellTable, str | None]]:
+    """The cell table of every figure :func:`plot_cells` draws, with the variant it is drawn
+    for (None when it is not faceted); raises :class:`SelectionError` for any bad option before
+    anything is drawn or written."""
+    for ext in (fmt, *also):
+        if ext not in ("png", "svg", "pdf"):
+            raise SelectionError(f"--format {ext}: expected png, svg or pdf")
+    where = dict(where or {})
+    select(ds, where)  # every selection on the grid, whatever the figures
+    fixed = {dim_of(ds, axis): axis for axis in where}
+    for axis in (x, y):
+        if axis is not None and dim_of(ds, axis) in fixed:
+            raise SelectionError(
+                f"--where {fixed[dim_of(ds, axis)]}: fixes the axis {axis} that the figure draws"
+            )
+    free = [d for d in grid_dims(ds) if d not in fixed]
+    if x is None and y is None:
+        groups = [list(pair) for pair in itertools.combinations(free, 2)] + [[d] for d in free]
+    else:
+        groups = [[a for a in (x, y) if a is not None]]
+    if not groups:
+        raise SelectionError(
+            f"--where fixes every axis ({', '.join(where)}): no axis is left to draw; fix fewer"
+        )
+    # The variants are designs, not samples: a figure without them as an axis is drawn per variant.
+    facets = [str(label) for label in ds[VARIANT].values] if VARIANT in free else [None]
+    tables = []
+    for axes, facet in itertools.product(groups, facets):
+        facet_where = dict(where)
+        if facet is not None and VARIANT not in [dim_of(ds, a) for a in axes]:
+            facet_where[VARIANT] = facet
+        elif facet is not None and facet != facets[0]:
+            continue  # the variant is an axis of this figure: drawn once
+        else:
+            facet = None
+        table = cell_table(ds, axes, facet_where, metric, confidence, levels, **thresholds)
+        tables.append((table, facet))
+    return tables
+
+
+def check_plot_options(ds, x=None, y=None, metric=None, where=None, levels=(0.5, 0.9),
+                       confidence=0.95, fmt="png") -> None:  # fmt: skip
+    """Raise :class:`SelectionError` for any option :func:`plot_cells` would refuse."""
+    plan_figures(ds, x, y, metric, where, levels, confidence, fmt)
+
+
 def plot_cells(
     ds: xr.Dataset,
     out_dir: str | Path,
@@ -549,40 +614,18 @@ def plot_cells(
     **Returns:** the written figure paths (in ``fmt``); each ``NAME.FMT`` has ``NAME.csv``
     beside it.
     """
-    for ext in (fmt, *also):
-        if ext not in ("png", "svg", "pdf"):
-            raise ValueError(f"format {ext!r}: expected png, svg or pdf")
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fixed = {dim_of(ds, axis) for axis in (where or {})}
-    free = [d for d in grid_dims(ds) if d not in fixed]
-    if x is None and y is None:
-        groups = [list(pair) for pair in itertools.combinations(free, 2)] + [[d] for d in free]
-    elif y is None:
-        groups = [[x]]
-    elif x is None:
-        groups = [[y]]
-    else:
-        groups = [[x, y]]
+    tables = plan_figures(ds, x, y, metric, where, levels, confidence, fmt, also, **thresholds)
     if quantities is None:
         quantities = ["success", "diverged"] + (["median", "p95"] if metric else [])
-    # The variants are designs, not samples: a figure without them as an axis is drawn per variant.
-    facets = [None]
-    if VARIANT in free:
-        facets = [str(label) for label in ds[VARIANT].values]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for axes, facet in itertools.product(groups, facets):
-        facet_where = dict(where or {})
-        if facet is not None and VARIANT not in axes:
-            facet_where[VARIANT] = facet
-        elif facet is not None and facet != facets[0]:
-            continue  # the variant is an axis of this figure: drawn once
-        table = cell_table(ds, axes, facet_where, metric, confidence, levels, **thresholds)
+    for table, facet in tables:
         for quantity in quantities:
-            draw = heatmap_figure if len(axes) == 2 else line_figure
+            draw = heatmap_figure if len(table.axes) == 2 else line_figure
             figure = draw(ds, table, quantity)
             name = figure_name(quantity, table.axes, metric)
-            if VARIANT in facet_where and VARIANT not in (where or {}):
+            if facet is not None:
                 name += "__" + re.sub(r"[^A-Za-z0-9_.=-]+", "_", facet)
             paths = [out_dir / f"{name}.{ext}" for ext in dict.fromkeys([fmt, *also])]
             FigureCanvasAgg(figure)

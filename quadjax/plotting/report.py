@@ -175,12 +175,14 @@ def write_report(
     theorem1: pd.DataFrame | None = None,
     theorem1_summary: str | None = None,
     pilot: PilotResult | None = None,
+    unread_axes: dict[str, list[str]] | None = None,
 ) -> Path:
     """Write the report of a results dataset to ``out`` (``RESULTS/report.html``).
 
     ``figures`` are (PNG path, sentence) pairs; ``theorem1`` the per-grid-point table of
     :func:`quadjax.analysis.theorem1.certified_table`, with its summary sentence; ``pilot`` the
-    pilot that chose the step and precision (``RESULTS/pilot.json``), if one ran.
+    pilot that chose the step and precision (``RESULTS/pilot.json``), if one ran;
+    ``unread_axes`` the axes each variant's designs do not read (:meth:`Study.unread_axes`).
     """
     out = Path(out)
     study_yaml = ds.attrs.get("study", "")
@@ -196,6 +198,10 @@ def write_report(
         {"item": "git commit", "value": ds.attrs.get("git_commit", "")},
         {"item": "success criterion", "value": ds.attrs.get("success_criterion", "")},
     ])  # fmt: skip
+    ignored = {label: keys for label, keys in (unread_axes or {}).items() if keys}
+    if ignored:
+        said = "; ".join(f"{label}: {', '.join(keys)}" for label, keys in ignored.items())
+        facts.loc[len(facts)] = {"item": "axes a variant's design does not read", "value": said}
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
         "<meta name='viewport' content='width=device-width, initial-scale=1'>",

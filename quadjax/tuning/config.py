@@ -173,11 +173,19 @@ class TuneConfig(_Strict):
     steps: Annotated[int, Field(ge=0)] = 200  # optimiser steps (adam)
     budget: Annotated[int, Field(ge=1)] | None = None  # training trajectories (steps x n_seeds)
     checkpoint_every: Annotated[int, Field(ge=1)] = 10  # steps (adam) or generations (cmaes)
+    # optimiser steps in a row whose value or gradient is not finite before the tuning stops
+    nonfinite_limit: Annotated[int, Field(ge=1)] = 10
 
     @model_validator(mode="after")
     def _consistent(self):
         if self.baseline == self.method:
             raise InvalidKey("baseline", f"the baseline must differ from method ({self.method})")
+        if "adam" in self.methods and self.steps == 0:
+            raise InvalidKey("steps", "0 optimiser steps: nothing to tune (give steps >= 1)")
+        if "cmaes" in self.methods and self.trajectory_budget == 0:
+            raise InvalidKey(
+                "budget", "CMA-ES has no training trajectories to spend (give budget or steps)"
+            )
         for key in self.start:
             if key not in self.free:
                 raise InvalidKey("start", f"{key} is not a free gain")
@@ -288,6 +296,15 @@ def load_tuning(tuning: str | Path | Mapping, overrides: list[str] = ()) -> Tuni
             raise ConfigError(
                 f"{source}: {where}.{gain.key}: the starting value {value.tolist()} is outside "
                 f"the bounds [{gain.low:g}, {gain.high:g}]"
+            )
+    if "cmaes" in config.methods:
+        population = config.cmaes.population or 4 + int(3 * np.log(gains.size))  # CMA-ES' default
+        generation = population * config.train.n_seeds
+        if config.trajectory_budget < generation:
+            raise ConfigError(
+                f"{source}: budget: {config.trajectory_budget} training trajectories buy no CMA-ES "
+                f"generation (one costs {population} candidates x {config.train.n_seeds} seeds = "
+                f"{generation})"
             )
     base = expand_dotted_keys(base)
     return Tuning(config=config, source=source, base=base, scenario=scenario, gains=gains)

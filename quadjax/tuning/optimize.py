@@ -49,7 +49,7 @@ def _global_rng_state():
 
 
 class TuneError(Exception):
-    """A tuning output folder that cannot be used (one-line message)."""
+    """A tuning that cannot go on, or an output folder it cannot use (one-line message)."""
 
 
 @dataclass
@@ -261,8 +261,18 @@ class Session:
                 train_cost=float(value), gradient_norm=float(np.linalg.norm(grads)),
                 skipped=not bool(run.state.last_finite),
             )  # fmt: skip
+            in_a_row = int(run.state.notfinite_count)
             keep_going = self._next_row(run, self.n, last=run.step + 1 == steps)
             bar.update(self.n)
+            if in_a_row >= config.nonfinite_limit:
+                bar.close()
+                self._save_progress(run, started)
+                raise TuneError(
+                    f"{self.out}: adam: the training cost or its gradient was not finite for "
+                    f"{in_a_row} steps in a row (steps {run.step - in_a_row + 1}-{run.step}; "
+                    f"nonfinite_limit: {config.nonfinite_limit}); the tuning stopped with nothing "
+                    "tuned: narrow the free ranges or lower optimizer.learning_rate"
+                )
             if run.step % config.checkpoint_every == 0:
                 started = self._save_progress(run, started)
         bar.close()

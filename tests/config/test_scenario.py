@@ -79,7 +79,16 @@ BAD_INPUTS = [
     ("seed: 1.5\n", "seed: input should be a valid integer"),
     ("- just\n- a list\n", "the file must hold a mapping"),
     ("observer: {theta: [1, 2\n", "YAML syntax error at line 2, column 1"),
-]
+    # a key given twice, at any depth, or as a dotted key beside its section
+    ("observer: {theta: 2}\nsensor: {noise_std: 0}\nobserver: {theta: 3}\n",
+     "observer: given twice (lines 1 and 3); keep one"),
+    ("observer:\n  theta: 2\n  theta: 4\n", "observer.theta: given twice (lines 2 and 3)"),
+    ("reference: {position: [1, 2, 3], position: [0, 0, 1]}\n",
+     "reference.position: given twice (line 1)"),
+    ("observer.theta: 4\nobserver: {theta: 2}\n",
+     "observer.theta: given twice (as a dotted key and inside its section); keep one"),
+    ("observer: {theta: 2}\nobserver.theta: 4\n", "observer.theta: given twice (as a dotted"),
+]  # fmt: skip
 
 
 @pytest.mark.parametrize("text, message", BAD_INPUTS)
@@ -124,3 +133,47 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, text):
 
 def test_version():
     assert quadjax.__version__
+
+
+@pytest.mark.parametrize(
+    "text, warning",
+    [
+        ("plant: {drag: 0.1}\n",
+         "plant.drag: 0.1 is not read with plant.aerodynamics: none (only with linear)"),
+        ("plant: {omega_max: 900}\n", "plant.omega_max: 900.0 is not read with plant.actuators: "
+         "ideal (only with limited or lagged)"),
+        ("plant: {actuators: limited, motor_tau: 0.05}\n",
+         "plant.motor_tau: 0.05 is not read with plant.actuators: limited (only with lagged)"),
+        ("observer: {kind: ekf, S0: 2}\n",
+         "observer.S0: 2.0 is not read with observer.kind: ekf (only with riccati)"),
+        ("controller: {switching: sign, k0: 5}\n",
+         "controller.k0: 5.0 is not read with controller.switching: sign (only with tanh or sat)"),
+    ],
+)  # fmt: skip
+def test_a_setting_the_design_does_not_read_gets_one_warning(tmp_path, text, warning):
+    path = tmp_path / "s.yaml"
+    path.write_text(text)
+    with pytest.warns(quadjax.ConfigWarning) as caught:
+        load_scenario(path)
+    assert [str(w.message) for w in caught] == [f"{path}: {warning}"]
+
+
+def test_settings_the_design_reads_or_left_at_their_default_warn_of_nothing(tmp_path, recwarn):
+    path = tmp_path / "s.yaml"
+    path.write_text("plant: {aerodynamics: linear, drag: 0.1, actuators: lagged, omega_max: 900,"
+                    " motor_tau: 0.01}\nobserver: {kind: ekf, theta: 2.0}\n")  # fmt: skip
+    load_scenario(path)  # theta 2.0 is the default: nothing is said about it
+    load_scenario(shipped_config("paper.yaml"))
+    assert [w for w in recwarn if issubclass(w.category, quadjax.ConfigWarning)] == []
+
+
+def test_the_command_line_prints_the_warning_as_one_line(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text("plant: {drag: 0.1}\n")
+    proc = subprocess.run([sys.executable, "-m", "quadjax", "validate", str(path)],
+                          capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode == 0
+    assert proc.stderr.strip().splitlines() == [
+        f"quadjax: warning: {path}: plant.drag: 0.1 is not read with plant.aerodynamics: none "
+        "(only with linear)"
+    ]

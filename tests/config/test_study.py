@@ -7,6 +7,7 @@ import textwrap
 import numpy as np
 import pytest
 
+import quadjax
 from quadjax.config.files import ConfigError, shipped_config
 from quadjax.config.study import load_study
 
@@ -156,7 +157,15 @@ BAD_STUDIES = [
         "name: b\naxes: {sensor.noise_std: {logspace: [0, 1, 3]}}\n",
         "axes.sensor.noise_std.logspace: start and stop must be positive",
     ),
-]
+    # a key given twice: in the file, in a variant, or dotted beside its section
+    ("name: b\nn_seeds: 2\nn_seeds: 3\n", "n_seeds: given twice (lines 2 and 3)"),
+    ("name: b\nvariants:\n  - {name: a, observer.kind: ekf, name: c}\n",
+     "variants[0].name: given twice (line 3)"),
+    ("name: b\nvariants:\n  - {observer.theta: 3, observer: {theta: 4}}\n",
+     "variants[0].observer.theta: given twice (as a dotted key and inside its section)"),
+    ("name: b\nscenario: {observer.theta: 3, observer: {theta: 4}}\n",
+     "scenario.observer.theta: given twice (as a dotted key and inside its section)"),
+]  # fmt: skip
 
 
 @pytest.mark.parametrize("text, message", BAD_STUDIES)
@@ -182,3 +191,32 @@ def test_cli_bad_study_exits_2(tmp_path, command):
         f"quadjax: error: {path}: axes.controller.k_xi: input should be greater than 0 (got -1.0)"
     )
     assert not out.exists()
+
+
+def test_what_no_variant_reads_is_warned_and_what_some_ignore_is_named(tmp_path):
+    """A setting or axis that no variant's design reads warns (one line each); an axis that only
+    some variants ignore is a comparison of designs: legal, and named by validate and the report."""
+    path = tmp_path / "s.yaml"
+    path.write_text(
+        "name: s\nscenario: {plant.drag: 0.2}\n"
+        "axes: {plant.motor_tau: [0.01, 0.02], observer.theta: [1, 2]}\n"
+    )
+    with pytest.warns(quadjax.ConfigWarning) as caught:
+        load_study(path)
+    assert [str(w.message) for w in caught] == [
+        f"{path}: plant.drag: 0.2 is not read with plant.aerodynamics: none (only with linear)",
+        f"{path}: axes.plant.motor_tau: not read with plant.actuators: ideal (only with lagged): "
+        "the axis changes nothing",
+    ]
+    shipped = load_study(shipped_config("actuators.yaml"))
+    assert shipped.unread_axes() == {
+        "ideal": ["plant.motor_tau", "plant.omega_max"],
+        "limited": ["plant.motor_tau"],
+        "lagged": [],
+    }
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadjax", "validate", str(shipped_config("compare_observers.yaml"))],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.returncode == 0 and proc.stderr == ""
+    assert "  variant ekf does not read the axes observer.theta" in proc.stdout.splitlines()

@@ -244,3 +244,40 @@ def test_same_study_twice_is_bit_identical_and_records_provenance(
     assert resolved["seed"] == 9 and resolved["n_seeds"] == 12
     assert resolved["scenario"]["observer"]["S0"] == 1.0  # every default is recorded
     assert "jax" in again.attrs["versions"] and again.attrs["git_commit"]
+
+
+def test_a_damaged_store_is_named_and_repaired_from_its_parts(study_file, uninterrupted, tmp_path):
+    """A chunk of one variable overwritten: opening names the store, the variable and the
+    remedy; --repair rebuilds the store and recomputes only the damaged part."""
+    import quadjax
+
+    out = tmp_path / "out"
+    run_sweep(load_study(study_file), out, chunk_size=2, progress=False)
+    chunk = next(p for p in (out / "results.zarr" / "final_position_error").iterdir()
+                 if not p.name.startswith("."))  # fmt: skip
+    chunk.write_bytes(os.urandom(64))
+    with pytest.raises(quadjax.ResultsError) as info:
+        quadjax.open_results(out)
+    assert str(info.value).startswith(f"{out / 'results.zarr'}: variable 'final_position_error' ")
+    assert str(info.value).endswith(
+        f"rebuild it from the sweep's parts with quadjax sweep {out} --repair"
+    )
+    (out / "parts" / "chunk-000003.npz").write_bytes(b"PK\x03\x04 truncated")
+    report = run_sweep(load_study(out / "study.yaml"), out, chunk_size=2, progress=False,
+                       repair=True)  # fmt: skip
+    assert report.computed == 2  # one chunk of two trajectories, not the other eleven
+    assert report.repaired == [
+        "parts: 1 of 12 damaged or missing, recomputed now (2 trajectories)",
+        "results.zarr: variable 'final_position_error' damaged; rebuilt from the parts",
+    ]
+    assert_same_dataset(quadjax.open_results(out), uninterrupted)
+    again = run_sweep(load_study(out / "study.yaml"), out, chunk_size=2, progress=False,
+                      repair=True)  # fmt: skip
+    assert again.computed == 0
+    assert again.repaired == ["parts: all 12 sound", "results.zarr: sound"]
+
+
+def test_repair_needs_a_sweep_and_refuses_force(study_file, tmp_path):
+    with pytest.raises(store.StoreError, match="holds no sweep to repair"):
+        run_sweep(load_study(study_file), tmp_path / "empty", repair=True, progress=False)
+    assert not (tmp_path / "empty").exists()

@@ -116,15 +116,36 @@ def test_plot_in_svg_and_a_single_axis(results, tmp_path):
         (["--where", "observer.theta=3"], "not a value of the axis; values: 1, 2, 4"),
         (["--where", "observer.theta"], "--where observer.theta: expected key=number"),
         (["--format", "gif"], "--format gif: expected png, svg or pdf"),
+        (["--where", "observer.theta=1", "--where", "initial_error.magnitude=1"],
+         "--where fixes every axis (observer.theta, initial_error.magnitude): no axis is left"),
+        (["--x", "observer.theta", "--where", "observer.theta=2"],
+         "--where observer.theta: fixes the axis observer.theta that the figure draws"),
+        (["--level", "1.5"], "level 1.5 must be between 0 and 1"),
+        (["--confidence", "1"], "confidence 1.0 must be between 0 and 1"),
     ],
-)
+)  # fmt: skip
 def test_bad_axis_metric_or_where_is_one_line_and_exit_2(results, args, message):
+    """Refused before anything is computed or written: the folder is left as it was."""
+    before = {p: p.stat().st_mtime_ns for p in results.rglob("*")}
     proc = cli("plot", results, *args, check=False)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("quadjax: error: ") and message in lines[0], (
         proc.stderr
     )
+    assert {p: p.stat().st_mtime_ns for p in results.rglob("*")} == before
+
+
+def test_a_selection_off_the_grid_is_refused_whatever_the_study_shape(results):
+    """On one axis as on two: a --where value off the grid, or one leaving nothing to draw."""
+    from quadjax.plotting.heatmaps import plan_figures
+
+    one_axis = quadjax.open_results(results).isel({"initial_error.magnitude": 0}, drop=True)
+    with pytest.raises(quadjax.SelectionError, match="not a value of the axis; values: 1, 2, 4"):
+        plan_figures(one_axis, where={"observer.theta": 3.0})
+    with pytest.raises(quadjax.SelectionError, match="--where fixes every axis"):
+        plan_figures(one_axis, where={"observer.theta": 2.0})
+    assert [t.axes for t, _ in plan_figures(one_axis)] == [["observer.theta"]]
 
 
 def chromium():

@@ -80,8 +80,21 @@ def test_start_values_replace_the_scenario_values(tmp_path):
             "validation: {every: 0}\n",
             "validation.every: input should be greater than or equal to 1",
         ),
+        # a tuning with nothing to do
+        ("steps: 0\n", "steps: 0 optimiser steps: nothing to tune (give steps >= 1)"),
+        ("method: cmaes\nsteps: 0\n", "budget: CMA-ES has no training trajectories to spend"),
+        ("method: cmaes\nbudget: 10\n", "budget: 10 training trajectories buy no CMA-ES "
+         "generation (one costs 8 candidates x 16 seeds = 128)"),
+        # the risk measure, in the user's words whatever the union behind it
+        ("objective: {risk: {cvar: 1.5}}\n", "objective.risk.cvar: must be in (0, 1] (got 1.5)"),
+        ("objective: {risk: {cvar: 0}}\n", "objective.risk.cvar: must be in (0, 1] (got 0)"),
+        ("objective: {risk: {quantile: 1}}\n", "objective.risk.quantile: must be in (0, 1)"),
+        ("objective: {risk: {var: 0.1}}\n", "objective.risk: expected 'mean', {cvar: ...}, "
+         "{quantile: ...} (got a mapping with var)"),
+        ("objective: {risk: median}\n", "objective.risk: expected 'mean', {cvar: ...}, "
+         "{quantile: ...} (got 'median')"),
     ],
-)
+)  # fmt: skip
 def test_bad_tuning_keys_are_one_line_errors(tmp_path, extra, message):
     text = GOOD
     for key in ("objective:", "train:"):

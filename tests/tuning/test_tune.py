@@ -134,14 +134,22 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tuned, tmp_path):
     cache = tmp_path / "cache"
     shutil.copytree(os.environ["QUADJAX_CACHE_DIR"], cache)
     env = {**os.environ, "QUADJAX_CPU_DEVICES": "1", "QUADJAX_CACHE_DIR": str(cache)}
-    proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # Killed twice: once after the first checkpoint, once after a later one (resumed in between).
     checkpoint = out / "checkpoints" / "adam.pkl"
-    deadline = time.monotonic() + 300
-    while not checkpoint.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert checkpoint.exists() and not (out / "tuned.yaml").exists(), "not killed mid-run"
+    for kill in range(2):
+        seen = checkpoint.stat().st_mtime_ns if checkpoint.exists() else None
+        proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)  # fmt: skip
+        deadline = time.monotonic() + 300
+        while (
+            proc.poll() is None
+            and time.monotonic() < deadline
+            and (not checkpoint.exists() or checkpoint.stat().st_mtime_ns == seen)
+        ):
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        assert checkpoint.exists() and not (out / "tuned.yaml").exists(), f"kill {kill}: too late"
     done = subprocess.run(command, env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     resumed = pd.read_csv(out / "history.csv")
@@ -163,3 +171,31 @@ def test_a_folder_of_another_tuning_run_is_refused(tuned, tmp_path):
     assert "holds another tuning run" in proc.stderr and "--force" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert load_tuning(folder / "out" / "tune.yaml").config.steps == 12
+
+
+def test_a_gradient_never_finite_stops_the_tuning_with_one_line(tuned, tmp_path, monkeypatch):
+    """Every step's gradient non-finite: each is skipped and counted, and after
+    ``nonfinite_limit`` in a row the tuning stops, saying so, with nothing tuned."""
+    from quadjax.tuning import optimize
+
+    folder, _ = tuned
+    real_kept = optimize.kept
+
+    def kept(fn, **static):
+        if fn is not optimize.value_and_gradient:
+            return real_kept(fn, **static)
+        return lambda z, seeds, stream: (np.nan, np.full(np.shape(z), np.nan), {})
+
+    monkeypatch.setattr(optimize, "kept", kept)
+    out = tmp_path / "nan"
+    with pytest.raises(optimize.TuneError) as info:
+        quadjax.tune(folder / "small.yaml", out=out, overrides=["nonfinite_limit=3",
+                                                                 "baseline=null"])  # fmt: skip
+    assert str(info.value).startswith(
+        f"{out}: adam: the training cost or its gradient was not finite for 3 steps in a row "
+        "(steps 1-3; nonfinite_limit: 3); the tuning stopped with nothing tuned"
+    )
+    assert not (out / "tuned.yaml").exists()
+    run = optimize.Session(load_tuning(out / "tune.yaml"), out, False).load("adam")
+    assert run.step == 3 and run.skipped == 3
+    assert [row["skipped"] for row in run.history[:3]] == [True, True, True]
