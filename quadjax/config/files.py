@@ -300,6 +300,12 @@ def parse_yaml(text: str) -> Any:
 def read_yaml(path: str | Path) -> Any:
     """Parse a YAML file; missing files and syntax errors become one-line ConfigErrors."""
     path = Path(path)
+    if path.is_dir():
+        hint = (
+            "; a sweep's results folder holds its study.yaml" if (path / "study.yaml").exists()
+            else ""
+        )  # fmt: skip
+        raise ConfigError(f"{path}: is a folder, not a YAML file{hint}")
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:

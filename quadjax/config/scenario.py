@@ -321,6 +321,13 @@ class Scenario(_ScenarioFields):
         data = read_yaml(path)
         if data is not None and not isinstance(data, dict):
             raise ConfigError(f"{path}: the file must hold a mapping of keys")
+        for kind, keys, command in _OTHER_FILES:
+            found = sorted(set(data or {}) & keys)
+            if found:
+                raise ConfigError(
+                    f"{path}: a {kind} file, not a scenario (it has {', '.join(found)}): "
+                    f"{command} it"
+                )
         return cls.from_mapping(data or {}, str(path), overrides)
 
     @classmethod
@@ -467,6 +474,13 @@ def static_keys() -> set[str]:
         | set(CHOICES)
         | {"seed"}
     )
+
+
+# Keys only a study or a tuning file has: a scenario command given one says which it is.
+_OTHER_FILES = (
+    ("study", {"axes", "n_seeds", "variants", "design", "refine", "link"}, "quadjax sweep"),
+    ("tuning", {"free", "objective", "train", "validation"}, "quadjax tune"),
+)
 
 
 def _leaf_values(mapping: Mapping, prefix: str = "") -> dict[str, Any]:

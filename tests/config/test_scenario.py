@@ -88,6 +88,10 @@ BAD_INPUTS = [
     ("observer.theta: 4\nobserver: {theta: 2}\n",
      "observer.theta: given twice (as a dotted key and inside its section); keep one"),
     ("observer: {theta: 2}\nobserver.theta: 4\n", "observer.theta: given twice (as a dotted"),
+    # a study or tuning file given where a scenario is expected
+    ("axes: {observer.theta: [1]}\nn_seeds: 2\n",
+     "a study file, not a scenario (it has axes, n_seeds): quadjax sweep it"),
+    ("free: {observer.theta: [1, 4]}\n", "a tuning file, not a scenario (it has free): quadjax tune"),
 ]  # fmt: skip
 
 
@@ -106,6 +110,15 @@ def test_bad_input_names_file_and_key(tmp_path, text, message):
 def test_missing_file():
     with pytest.raises(ConfigError, match="no-such.yaml: no such file"):
         load_scenario("no-such.yaml")
+
+
+def test_a_folder_is_not_a_file(tmp_path):
+    (tmp_path / "study.yaml").write_text("name: s\n")
+    with pytest.raises(ConfigError) as info:
+        load_scenario(tmp_path)
+    assert str(info.value) == (
+        f"{tmp_path}: is a folder, not a YAML file; a sweep's results folder holds its study.yaml"
+    )
 
 
 def test_bad_override():
