@@ -54,8 +54,9 @@ def valid_keys(model: type[BaseModel], prefix: str = "") -> list[str]:
 
 
 # pydantic names each member of a union in an error's location (literal['mean'], CVaR)
-_SHAPE_ERRORS = ("extra_forbidden", "missing", "model_type", "literal_error", "dict_type",
-                 "model_attributes_type", "list_type")  # fmt: skip
+_SHAPE_ERRORS = ("extra_forbidden", "missing")
+_KIND_WORDS = {"float": "a number", "int": "an integer", "str": "a string", "bool": "true or false",
+               "list": "a list", "dict": "a mapping", "none": "null"}  # fmt: skip
 
 
 def _walk(model: type[BaseModel], loc) -> tuple[Any, list[int]]:
@@ -68,6 +69,12 @@ def _walk(model: type[BaseModel], loc) -> tuple[Any, list[int]]:
     for position, part in enumerate(loc):
         while get_origin(annotation) is Annotated:
             annotation = get_args(annotation)[0]
+        if get_origin(annotation) is Union or type(annotation).__name__ == "UnionType":
+            members = [a for a in get_args(annotation) if a is not type(None)]
+            if len(members) == 1:  # Optional[X]: pydantic names no member
+                annotation = members[0]
+                while get_origin(annotation) is Annotated:
+                    annotation = get_args(annotation)[0]
         if get_origin(annotation) is Union or type(annotation).__name__ == "UnionType":
             tags.append(position)
             members = [a for a in get_args(annotation) if getattr(a, "__name__", None) == part]
@@ -137,8 +144,13 @@ def _alternatives(errors: list[dict], depth: int, model: type[BaseModel]) -> lis
             required = [n for n, f in member.model_fields.items() if f.is_required()]
             shown[tag] = "{" + ", ".join(f"{name}: ..." for name in required) + "}"
         else:
-            shown[tag] = f"a {tag.split('[')[0]}"
+            kind = tag.split("[")[0].removeprefix("constrained-")
+            shown[tag] = _KIND_WORDS.get(kind, f"a {kind}")
     return list(shown.values())
+
+
+def _one_of(words: list[str]) -> str:
+    return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} or {words[-1]}"
 
 
 def _describe_union(errors: list[dict], first: dict, model) -> tuple[str, str] | dict | None:
@@ -154,9 +166,12 @@ def _describe_union(errors: list[dict], first: dict, model) -> tuple[str, str] |
     by_tag: dict[str, list[dict]] = {}
     for error in members:
         by_tag.setdefault(str(error["loc"][depth]), []).append(error)
+    # a member the value is not of the kind of complains at its own location, or of its keys
     fitting = [
-        tag for tag, errs in by_tag.items() if not any(e["type"] in _SHAPE_ERRORS for e in errs)
-    ]
+        tag for tag, errs in by_tag.items()
+        if not any(e["type"] in _SHAPE_ERRORS or (len(e["loc"]) == depth + 1 and (
+            e["type"].endswith("_type") or e["type"] == "literal_error")) for e in errs)
+    ]  # fmt: skip
     if len(fitting) == 1:
         return None if fitting[0] == first["loc"][depth] else by_tag[fitting[0]][0]
     key = ".".join(_user_loc(prefix, model))
@@ -165,7 +180,7 @@ def _describe_union(errors: list[dict], first: dict, model) -> tuple[str, str] |
         value = "?"
     got = f"a mapping with {', '.join(map(str, value))}" if isinstance(value, dict) else repr(
         value)  # fmt: skip
-    return key, f"expected {', '.join(_alternatives(members, depth, model))} (got {got})"
+    return key, f"expected {_one_of(_alternatives(members, depth, model))} (got {got})"
 
 
 def _describe_error(
@@ -196,6 +211,8 @@ def _describe_error(
         return key, f"unknown key{hint}"
     value = error.get("input")
     shown = repr(value) if not isinstance(value, dict) else "a mapping"
+    if kind in ("model_type", "dict_type", "model_attributes_type"):
+        return key, f"expected a mapping of keys (got {shown})"
     return key, f"{_range_message(error, model) or error['msg'].lower()} (got {shown})"
 
 

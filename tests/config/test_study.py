@@ -165,6 +165,14 @@ BAD_STUDIES = [
      "variants[0].observer.theta: given twice (as a dotted key and inside its section)"),
     ("name: b\nscenario: {observer.theta: 3, observer: {theta: 4}}\n",
      "scenario.observer.theta: given twice (as a dotted key and inside its section)"),
+    # in the user's words: no union members, model classes or pydantic types
+    ("name: b\npilot: 3\n", "pilot: expected a mapping of keys (got 3)"),
+    ("name: b\ninitial_error: {magnitude: big}\n",
+     "initial_error.magnitude: expected a number or {uniform: ...} (got 'big')"),
+    ("name: b\ninitial_error: {magnitude: {uniform: 3}}\n",
+     "initial_error.magnitude.uniform: input should be a valid list (got 3)"),
+    ("name: b\ninitial_error: {magnitude: -1}\n",
+     "initial_error.magnitude: input should be greater than or equal to 0 (got -1)"),
 ]  # fmt: skip
 
 

@@ -61,3 +61,25 @@ def test_the_report_embeds_the_style_and_boxes_its_tables(tmp_path):
     assert "<meta name='viewport' content='width=device-width, initial-scale=1'>" in html
     assert html.count("<table>") == html.count("<div class='table'><table>") >= 4
     assert html.count("<img ") == len(made) and not re.search(r"<img[^>]* width=", html)
+
+
+def test_the_report_names_the_axes_each_variant_does_not_read(tmp_path):
+    """From a results folder's study.yaml: the shipped actuator comparison, whose ideal and
+    limited actuators ignore some of its axes on purpose."""
+    import shutil
+
+    from quadjax.api import _unread_axes
+    from quadjax.config.files import shipped_config
+
+    shutil.copy(shipped_config("actuators.yaml"), tmp_path / "study.yaml")
+    shutil.copy(shipped_config("paper.yaml"), tmp_path / "paper.yaml")
+    unread = _unread_axes(tmp_path)
+    assert unread == {
+        "ideal": ["plant.motor_tau", "plant.omega_max"],
+        "limited": ["plant.motor_tau"],
+        "lagged": [],
+    }
+    html = write_report(synthetic(), tmp_path / "report.html", [], unread_axes=unread).read_text()
+    assert "design does not read" in html
+    assert "ideal: plant.motor_tau, plant.omega_max; limited: plant.motor_tau" in html
+    assert _unread_axes(tmp_path / "nowhere") == {}

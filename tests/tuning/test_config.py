@@ -89,10 +89,10 @@ def test_start_values_replace_the_scenario_values(tmp_path):
         ("objective: {risk: {cvar: 1.5}}\n", "objective.risk.cvar: must be in (0, 1] (got 1.5)"),
         ("objective: {risk: {cvar: 0}}\n", "objective.risk.cvar: must be in (0, 1] (got 0)"),
         ("objective: {risk: {quantile: 1}}\n", "objective.risk.quantile: must be in (0, 1)"),
-        ("objective: {risk: {var: 0.1}}\n", "objective.risk: expected 'mean', {cvar: ...}, "
-         "{quantile: ...} (got a mapping with var)"),
-        ("objective: {risk: median}\n", "objective.risk: expected 'mean', {cvar: ...}, "
-         "{quantile: ...} (got 'median')"),
+        ("objective: {risk: {var: 0.1}}\n", "objective.risk: expected 'mean', {cvar: ...} "
+         "or {quantile: ...} (got a mapping with var)"),
+        ("objective: {risk: median}\n", "objective.risk: expected 'mean', {cvar: ...} "
+         "or {quantile: ...} (got 'median')"),
     ],
 )  # fmt: skip
 def test_bad_tuning_keys_are_one_line_errors(tmp_path, extra, message):
