@@ -95,6 +95,11 @@ def compile_per_device(jitted: Callable, example_args: tuple, devices) -> list:
 
     from jax.sharding import SingleDeviceSharding
 
+    shapes = tuple((np.shape(leaf), np.dtype(leaf.dtype)) for leaf in jax.tree.leaves(example_args))
+    memo = (id(jitted), tuple(devices), shapes)
+    if memo in _COMPILED and _COMPILED[memo][0] is jitted:  # compiled by this process already
+        return _COMPILED[memo][1]
+
     def lowered(device):
         sharding = SingleDeviceSharding(device)
         specs = jax.tree.map(
@@ -105,7 +110,14 @@ def compile_per_device(jitted: Callable, example_args: tuple, devices) -> list:
 
     lowerings = [lowered(device) for device in devices]
     with ThreadPoolExecutor(len(lowerings)) as pool:
-        return list(pool.map(lambda lowering: lowering.compile(), lowerings))
+        executables = list(pool.map(lambda lowering: lowering.compile(), lowerings))
+    _COMPILED[memo] = (jitted, executables)  # the program is kept alive with its executables
+    if len(_COMPILED) > 16:
+        del _COMPILED[next(iter(_COMPILED))]
+    return executables
+
+
+_COMPILED: dict = {}  # (program, devices, shapes) -> (program, its executables), oldest first
 
 
 class DeviceSplit:

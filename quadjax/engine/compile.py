@@ -8,6 +8,7 @@ a stale kernel. Compiling it once per device is :func:`quadjax.engine.batching.c
 from __future__ import annotations
 
 import hashlib
+from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 
@@ -45,15 +46,32 @@ def kept_module(
     """
     leaves, treedef = jax.tree.flatten(example_args)
     avals = [jax.ShapeDtypeStruct(np.shape(leaf), leaf.dtype) for leaf in leaves]
+    devices = jax.local_devices()
+    key = repr((
+        identity, devices[0].platform, len(devices), jax.config.jax_enable_x64,
+        store.package_versions(), source_digest(), str(treedef), [str(a) for a in avals],
+    ))  # fmt: skip
+    digest = hashlib.sha256(key.encode()).hexdigest()
+    memo = (digest, repr(sorted((compiler_options or {}).items())))
+    if memo in _KEPT:  # this process made it already: the same jitted program, compiled once
+        _KEPT.move_to_end(memo)
+        return _KEPT[memo]
+    program = _kept_program(build, avals, treedef, digest, compiler_options)
+    _KEPT[memo] = program
+    if len(_KEPT) > KEPT_IN_MEMORY:
+        _KEPT.popitem(last=False)
+    return program
+
+
+# Kept programs of this process, newest last: a second sweep of the same kernel (a resumed or
+# repaired sweep, the pilot's reference run, a notebook's repeated call) reuses its compiled code.
+KEPT_IN_MEMORY = 16
+_KEPT: OrderedDict = OrderedDict()
+
+
+def _kept_program(build, avals, treedef, digest: str, compiler_options) -> Callable:
     cache_dir = jax.config.jax_compilation_cache_dir
-    path = None
-    if cache_dir:
-        devices = jax.local_devices()
-        key = repr((
-            identity, devices[0].platform, len(devices), jax.config.jax_enable_x64,
-            store.package_versions(), source_digest(), str(treedef), [str(a) for a in avals],
-        ))  # fmt: skip
-        path = Path(cache_dir) / "quadjax-kernels" / hashlib.sha256(key.encode()).hexdigest()
+    path = Path(cache_dir) / "quadjax-kernels" / digest if cache_dir else None
     exported = None
     if path is not None and path.exists():
         try:
