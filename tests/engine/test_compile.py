@@ -22,26 +22,30 @@ def test_source_digest_covers_every_subpackage(tmp_path, monkeypatch):
     assert compile_module.source_digest() == original
 
 
-def test_a_second_evaluator_of_the_same_kernel_reuses_its_compiled_code():
-    """One process, two sweeps of one study (a resumed or repaired sweep, the pilot's reference
-    run): the kept program and its per-device executables are made once; another study's kernel
-    is its own."""
+def test_a_kept_program_and_its_executables_are_made_once_a_process():
+    """A second sweep of the same kernel in one process (a resumed or repaired sweep, the
+    pilot's reference run) gets the same program and the same per-device executables; another
+    identity or shape is its own."""
     import jax
+    import jax.numpy as jnp
     import numpy as np
 
-    from quadjax.config.study import load_study
-    from quadjax.engine.evaluator import TrajectoryEvaluator
+    from quadjax.engine.batching import compile_per_device
 
-    study = {"name": "reuse", "scenario": {"sim.t_final": 0.5, "metrics.transient": 0.25},
-             "axes": {"observer.theta": [1.0, 2.0]}, "n_seeds": 2, "pilot": False}  # fmt: skip
-    first = TrajectoryEvaluator(load_study(study), jax.local_devices(), 4, False)
-    outcome = first.evaluate(0, 4)
-    second = TrajectoryEvaluator(load_study(study), jax.local_devices(), 4, False)
-    again = second.evaluate(0, 4)
-    assert second.executables[0] is first.executables[0]
-    for name, values in outcome.items():
-        np.testing.assert_array_equal(values, again[name])
-    other = {**study, "scenario": {**study["scenario"], "controller.switching": "sign"}}
-    third = TrajectoryEvaluator(load_study(other), jax.local_devices(), 4, False)
-    third.evaluate(0, 4)
-    assert third.executables[0] is not first.executables[0]
+    built = []
+
+    def build():
+        built.append(1)
+        return lambda x, y: {"z": jnp.sin(x) * y}
+
+    example = (np.ones(3), np.ones(3))
+    first = compile_module.kept_module(build, example, ("reuse-test", 1))
+    assert compile_module.kept_module(build, example, ("reuse-test", 1)) is first
+    other = compile_module.kept_module(build, example, ("reuse-test", 2))
+    wider = compile_module.kept_module(build, (np.ones(4), np.ones(4)), ("reuse-test", 1))
+    assert other is not first and wider is not first
+    devices = jax.local_devices()
+    executables = compile_per_device(first, list(example), devices)
+    assert compile_per_device(first, list(example), devices) is executables
+    assert compile_per_device(other, list(example), devices) is not executables
+    np.testing.assert_allclose(executables[0](*example)["z"], np.sin(1.0))

@@ -1,6 +1,7 @@
 """`quadjax plot` on a real small sweep: every figure, its CSV, Theorem 1 and the report."""
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -118,10 +119,6 @@ def test_plot_in_svg_and_a_single_axis(results, tmp_path):
         (["--format", "gif"], "--format gif: expected png, svg or pdf"),
         (["--where", "observer.theta=1", "--where", "initial_error.magnitude=1"],
          "--where fixes every axis (observer.theta, initial_error.magnitude): no axis is left"),
-        (["--x", "observer.theta", "--where", "observer.theta=2"],
-         "--where observer.theta: fixes the axis observer.theta that the figure draws"),
-        (["--level", "1.5"], "level 1.5 must be between 0 and 1"),
-        (["--confidence", "1"], "confidence 1.0 must be between 0 and 1"),
     ],
 )  # fmt: skip
 def test_bad_axis_metric_or_where_is_one_line_and_exit_2(results, args, message):
@@ -146,6 +143,16 @@ def test_a_selection_off_the_grid_is_refused_whatever_the_study_shape(results):
     with pytest.raises(quadjax.SelectionError, match="--where fixes every axis"):
         plan_figures(one_axis, where={"observer.theta": 2.0})
     assert [t.axes for t, _ in plan_figures(one_axis)] == [["observer.theta"]]
+    ds = quadjax.open_results(results)
+    for options, message in [
+        ({"x": "observer.theta", "where": {"observer.theta": 2.0}},
+         "--where observer.theta: fixes the axis observer.theta that the figure draws"),
+        ({"levels": (1.5,)}, "level 1.5 must be between 0 and 1"),
+        ({"confidence": 1.0}, "confidence 1.0 must be between 0 and 1"),
+        ({"fmt": "gif"}, "--format gif: expected png, svg or pdf"),
+    ]:  # fmt: skip
+        with pytest.raises(quadjax.SelectionError, match=re.escape(message)):
+            plan_figures(ds, **options)
 
 
 def chromium():
