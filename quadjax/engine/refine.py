@@ -1,8 +1,10 @@
 """Adaptive seeds: decide the boundary of the success region where it matters.
 
-After the base sweep (``n_seeds`` at every grid point), rounds add seeds to the cells whose
-Clopper-Pearson interval still straddles one of the study's levels (``refine.levels``), up to
-``max_seeds`` per cell and ``budget`` trajectories in all. A cell that gets more seeds gets the
+After the base sweep (``n_seeds`` at every grid point), rounds add seeds to the cells not yet
+decided against one of the study's levels (``refine.levels``) by the sequential test of
+:mod:`quadjax.analysis.sequential` (Clopper-Pearson with the error spent across looks, valid
+however many rounds a cell gets), up to ``max_seeds`` per cell and ``budget`` trajectories in
+all. A cell that gets more seeds gets the
 next seed indices, so seed index s is the same draw wherever it is used. Each round's
 trajectories are written atomically to ``OUT/parts/refine-RRRR.npz`` with their (point, seed)
 indices; a rerun recomputes the decisions from the stored rounds (they are deterministic) and
@@ -52,14 +54,14 @@ def point_successes(study: Study, outcomes: dict, point: np.ndarray, noise_std: 
 
 def next_round(study: Study, n: np.ndarray, k: np.ndarray, spent: int):
     """(points, first new seed, count) of the next round, or None when refinement is over."""
-    from ..analysis.cells import clopper_pearson  # scipy, only when a study refines
+    from ..analysis.sequential import refinement_looks, sequential_labels  # scipy: when refining
 
     refine = study.config.refine
     per_round, max_seeds, budget = study.refine_limits
-    low, high = clopper_pearson(k, n, refine.confidence)
+    looks = refinement_looks(n, study.config.n_seeds, per_round)
     undecided = np.zeros(len(n), bool)
     for level in refine.levels:
-        undecided |= (low < level) & (high >= level)
+        undecided |= sequential_labels(k, n, looks, level, refine.confidence) == "undecided"
     room = np.minimum(per_round, max_seeds - n)
     chosen = np.nonzero(undecided & (room > 0))[0]
     if budget is not None:

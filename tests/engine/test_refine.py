@@ -1,5 +1,6 @@
 """Adaptive seeds: only undecided cells get more, within the budget, deterministically."""
 
+import math
 import textwrap
 
 import numpy as np
@@ -22,9 +23,9 @@ scenario:
 axes:
   observer.theta: [1.0, 3.0]
   initial_error.magnitude: [0.05, 1.2]
-n_seeds: 6
+n_seeds: 8
 seed: 2
-refine: {levels: [0.5], round_seeds: 6, max_seeds: 18}
+refine: {levels: [0.5], round_seeds: 8, max_seeds: 24}
 """
 
 
@@ -67,21 +68,22 @@ def refined(study_file, tmp_path_factory):
 def test_refined_cells_are_the_undecided_ones_and_use_the_same_draws(refined, study_file, tmp_path):
     out, ds = refined
     n = ds["n"].values
-    assert n.min() == 6 and n.max() <= 18
-    assert (n > 6).any() and (n == 6).any()  # some cells refined, some decided at once
+    assert n.min() == 8 and n.max() <= 24
+    assert (n > 8).any() and (n == 8).any()  # some cells refined, some decided at once
     study = load_study(study_file)
-    # The cells that got seeds were undecided after the base seeds, the others were decided.
-    base = quadjax.success(ds.isel(seed=slice(0, 6))).sum("seed").values
+    # The cells that got seeds were undecided after the base seeds, the others were decided, at
+    # the first look's share of the error: 0.05 * 6 / pi^2 (quadjax.analysis.sequential).
+    base = quadjax.success(ds.isel(seed=slice(0, 8))).sum("seed").values
     from quadjax.analysis.cells import clopper_pearson
 
-    low, high = clopper_pearson(base, 6, 0.95)
-    np.testing.assert_array_equal(n > 6, (low < 0.5) & (high >= 0.5))
+    low, high = clopper_pearson(base, 8, 1 - 0.05 * 6 / math.pi**2)
+    np.testing.assert_array_equal(n > 8, (low < 0.5) & (high >= 0.5))
     # Seed index s of a refined cell is the same draw as seed s of a plain, larger study.
-    plain = quadjax.sweep(load_study(study_file, ["n_seeds=18", "refine=null"]), chunk_size=8)
+    plain = quadjax.sweep(load_study(study_file, ["n_seeds=24", "refine=null"]), chunk_size=8)
     valid = ds["valid"].values
     for name in ("ise_position", "estimation_rms_position", "survival_time"):
         np.testing.assert_allclose(ds[name].values[valid], plain[name].values[valid], rtol=1e-11)
-    assert study.refine_limits == (6, 18, None)
+    assert study.refine_limits == (8, 24, None)
 
 
 def test_refinement_is_deterministic_and_resumes_after_a_kill(refined, study_file, tmp_path):
