@@ -310,9 +310,9 @@ def plot(
     ] = False,
 ) -> None:
     """Heatmaps (with their CSVs) and the HTML report of a sweep's results."""
-    from .analysis.cells import SelectionError
     from .analysis.theorem1 import NotApplicable
     from .api import ResultsError, plot
+    from .config.files import ConfigError
 
     fixed = {}
     for item in where or []:
@@ -330,8 +330,10 @@ def plot(
     try:
         made = plot(results, x, y, metric, fixed, tuple(level or (0.5, 0.9)), confidence,
                     format_, theorem1)  # fmt: skip
-    except (SelectionError, ResultsError, NotApplicable) as exc:
+    except (ConfigError, ResultsError, NotApplicable) as exc:  # SelectionError is a ConfigError
         _fail(str(exc))
+    except OSError as exc:  # the folder or a figure cannot be written
+        _fail(f"{exc.filename or results}: cannot write ({exc.strerror or exc})")
     typer.echo(f"wrote {len(made['figures'])} figures and their CSVs to {results}/figures/")
     if made["theorem1"] is not None:
         typer.echo(f"wrote {results}/theorem1.csv")

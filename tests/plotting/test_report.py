@@ -133,6 +133,19 @@ def test_bad_axis_metric_or_where_is_one_line_and_exit_2(results, args, message)
     assert {p: p.stat().st_mtime_ns for p in results.rglob("*")} == before
 
 
+def test_a_damaged_study_file_is_named_by_plot_theorem1(results, tmp_path):
+    copy = tmp_path / "out"
+    shutil.copytree(results, copy)
+    (copy / "study.yaml").write_text("axes: {observer.theta: [1, 2\n")
+    (copy / "theorem1.csv").unlink(missing_ok=True)
+    proc = cli("plot", copy, "--theorem1", check=False)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"quadjax: error: {copy / 'study.yaml'}: YAML syntax error at line 2, column 1: "
+        "expected ',' or ']', but got '<stream end>'"
+    ]
+
+
 def test_a_selection_off_the_grid_is_refused_whatever_the_study_shape(results):
     """On one axis as on two: a --where value off the grid, or one leaving nothing to draw."""
     from quadjax.plotting.heatmaps import plan_figures
