@@ -411,11 +411,25 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 def main() -> None:
     import warnings
 
+    from typer._click.exceptions import ClickException, NoArgsIsHelpError, UsageError
+
     global _default_showwarning
     _default_showwarning = warnings.showwarning
     warnings.showwarning = _one_line_warning
     try:
-        app()
+        code = app(standalone_mode=False, prog_name="quadjax")
+    except NoArgsIsHelpError as exc:  # `quadjax` alone: the help
+        exc.show()
+        sys.exit(2)
+    except UsageError as exc:  # an unknown option, a value of the wrong type, a missing argument
+        where = exc.ctx.command_path if exc.ctx is not None else "quadjax"
+        message = " ".join(exc.format_message().split())
+        typer.echo(f"quadjax: error: {where}: {message} (see {where} --help)", err=True)
+        sys.exit(2)
+    except ClickException as exc:
+        typer.echo(f"quadjax: error: {' '.join(exc.format_message().split())}", err=True)
+        sys.exit(exc.exit_code)
     except KeyboardInterrupt:
         typer.echo("quadjax: interrupted", err=True)
         sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)

@@ -137,3 +137,21 @@ def test_demo_reproduces_the_paper_sweeps_and_reports(tmp_path):
     assert (tmp_path / "demo" / "theorem1.csv").exists()
     html = (tmp_path / "demo" / "report.html").read_text()
     assert "Theorem 1 certifies" in html and html.count("<img ") == 6
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["sweep", "s.yaml", "--chunk-size", "abc"],
+         "quadjax sweep: Invalid value for '--chunk-size': Input should be a valid integer"),
+        (["plot", "results", "--bogus"], "quadjax plot: No such option: --bogus"),
+        (["plot"], "quadjax plot: Missing argument 'results'."),
+        (["frob"], "quadjax: No such command 'frob'."),
+    ],
+)  # fmt: skip
+def test_a_bad_option_or_command_is_one_line_and_exit_2(args, message):
+    proc = subprocess.run([sys.executable, "-m", "quadjax", *args], capture_output=True, text=True)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"quadjax: error: {message}"), proc.stderr
+    assert lines[0].endswith("--help)")
