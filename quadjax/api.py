@@ -24,7 +24,7 @@ from .config.scenario import Scenario
 from .config.study import Study, load_study
 from .engine.kernel import FLAG_VARIABLES
 from .engine.runner import run_sweep
-from .engine.store import FORMAT_VERSION, MANIFEST, read_manifest
+from .engine.store import FORMAT_VERSION, MANIFEST, DamagedStore, load_store, read_manifest
 from .runtime import precision
 from .simulation.divergence import DIVERGENCE_REASONS
 from .simulation.loop import simulate_jit
@@ -225,20 +225,13 @@ def _load_checked(path: Path, folder: Path) -> xr.Dataset:
         else "rerun what wrote it"
     )
     try:
-        lazy = xr.open_zarr(path) if path.suffix == ".zarr" else xr.open_dataset(path)
-    except Exception as exc:  # any damage to the metadata: name the store
-        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ResultsError(f"{path}: cannot be opened ({detail}); {remedy}") from None
-    with lazy:
-        for name in list(lazy.variables):
-            try:
-                lazy[name].load()
-            except Exception as exc:  # a damaged chunk: a decompression or shape error
-                detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                raise ResultsError(
-                    f"{path}: variable {name!r} cannot be read ({detail}); {remedy}"
-                ) from None
-        return lazy.load()
+        return load_store(path)
+    except DamagedStore as exc:
+        if exc.variable is None:
+            raise ResultsError(f"{path}: cannot be opened ({exc.detail}); {remedy}") from None
+        raise ResultsError(
+            f"{path}: variable {exc.variable!r} cannot be read ({exc.detail}); {remedy}"
+        ) from None
 
 
 def open_results(path: str | Path, trajectories: bool = False) -> xr.Dataset:

@@ -245,37 +245,57 @@ def has_part(out: Path, chunk: int, names: list[str]) -> bool:
         return False
 
 
+class DamagedStore(Exception):
+    """A zarr or netCDF store that cannot be read: ``variable`` is None when its metadata is."""
+
+    def __init__(self, path: Path, variable: str | None, detail: str):
+        super().__init__(f"{path}: {variable or 'metadata'}: {detail}")
+        self.path, self.variable, self.detail = path, variable, detail
+
+
+def load_store(path: Path):
+    """Load a ``.zarr`` or ``.nc`` store in memory, variable by variable, so that a damaged
+    one is named: raises :class:`DamagedStore`."""
+    import xarray as xr
+
+    def detail(exc):
+        return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+    try:
+        lazy = xr.open_zarr(path) if path.suffix == ".zarr" else xr.open_dataset(path)
+    except Exception as exc:  # any damage to the metadata
+        raise DamagedStore(path, None, detail(exc)) from None
+    with lazy:
+        for name in list(lazy.variables):
+            try:
+                lazy[name].load()
+            except Exception as exc:  # a damaged chunk: a decompression or shape error
+                raise DamagedStore(path, name, detail(exc)) from None
+        return lazy.load()
+
+
 def damaged_outputs(out: Path) -> list[str]:
     """Check a finished sweep's assembled files before a repair rebuilds them: one line each.
 
     ``results.zarr`` and ``summary.csv`` are always rebuilt from the parts; a damaged
     ``trajectories.nc`` is removed here, so that it is computed again.
     """
-    import xarray as xr
-
     lines = []
     for name in ("results.zarr", "trajectories.nc"):
         path = out / name
         if not path.exists():
             continue
-        bad = None
         try:
-            with xr.open_zarr(path) if name.endswith(".zarr") else xr.open_dataset(path) as ds:
-                for variable in list(ds.variables):
-                    try:
-                        ds[variable].load()
-                    except Exception:  # a damaged chunk of any kind
-                        bad = f"variable {variable!r} damaged"
-                        break
-        except Exception:  # damaged metadata
-            bad = "cannot be opened"
-        if bad is None:
-            lines.append(f"{name}: sound")
-        elif name == "trajectories.nc":
-            path.unlink()
-            lines.append(f"{name}: {bad}; computed again")
-        else:
-            lines.append(f"{name}: {bad}; rebuilt from the parts")
+            load_store(path)
+        except DamagedStore as exc:
+            bad = f"variable {exc.variable!r} damaged" if exc.variable else "cannot be opened"
+            if name == "trajectories.nc":
+                path.unlink()
+                lines.append(f"{name}: {bad}; computed again")
+            else:
+                lines.append(f"{name}: {bad}; rebuilt from the parts")
+            continue
+        lines.append(f"{name}: sound")
     return lines
 
 
