@@ -38,6 +38,7 @@ _EXPORTS = {
     "plot": "api",
     "plot_paper_figures": "plotting.trajectories",
     "plot_trajectory_summary": "plotting.trajectories",
+    "region": "analysis.region",
     "run": "api",
     "simulate": "simulation.loop",
     "simulate_batch": "simulation.loop",

@@ -314,6 +314,8 @@ def plot(
 
     results = Path(results)
     ds = open_sweep(results)
+    if "adaptive" in ds.attrs:
+        return _plot_adaptive(results, ds, where, levels, fmt, theorem1)
     check_plot_options(ds, x, y, metric, where, levels, confidence, fmt)  # before writing
     certificate = summary = None
     if theorem1:
@@ -332,6 +334,34 @@ def plot(
     report = write_report(ds, results / "report.html", captions, certificate, summary, pilot,
                           _unread_axes(results))  # fmt: skip
     return {"figures": paths, "report": report, "theorem1": certificate}
+
+
+def _plot_adaptive(results: Path, ds: xr.Dataset, where, levels, fmt, theorem1) -> dict:
+    """The figures and report of an adaptive map (:mod:`quadjax.plotting.adaptive`)."""
+    from .analysis.cells import SelectionError
+    from .analysis.region import adaptive_section
+    from .engine.pilot import read_pilot
+    from .plotting.adaptive import plot_adaptive
+    from .plotting.report import write_report
+
+    adaptive = adaptive_section(ds)
+    if theorem1:
+        raise ResultsError(f"{results}: --theorem1 reads a grid's points; an adaptive map has none")
+    if fmt not in ("png", "svg", "pdf"):
+        raise SelectionError(f"--format {fmt}: expected png, svg or pdf")
+    for key in where or {}:
+        if key not in adaptive.axes:
+            raise SelectionError(f"--where {key}: not an axis of the map; axes: "
+                                 f"{', '.join(adaptive.axes)}")  # fmt: skip
+        low, high = adaptive.axes[key].bounds
+        if not low <= float(where[key]) <= high:
+            raise SelectionError(f"--where {key}={where[key]}: outside the box "
+                                 f"[{low:g}, {high:g}]")  # fmt: skip
+    chosen = [level for level in levels if level in adaptive.levels] or adaptive.levels
+    made = plot_adaptive(ds, results / "figures", chosen, where, fmt)
+    report = write_report(ds, results / "report.html", made, pilot=read_pilot(results),
+                          adaptive=json.loads(ds.attrs["adaptive"]))  # fmt: skip
+    return {"figures": [path for path, _ in made], "report": report, "theorem1": None}
 
 
 def _unread_axes(results: Path) -> dict[str, list[str]]:

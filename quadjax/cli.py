@@ -187,6 +187,9 @@ def sweep(
         study = study / "study.yaml"
     try:
         spec = load_study(study, set_ or [])
+        if refine and spec.adaptive is not None:
+            _fail(f"{study}: --refine adds seeds to a grid's cells; an adaptive map (adaptive:) "
+                  "decides its points sequentially already")  # fmt: skip
         if refine and spec.config.refine is None:
             spec = load_study(study, [*(set_ or []), "refine={}"])
     except ConfigError as exc:
@@ -216,7 +219,14 @@ def sweep(
         f"{spec.config.name}: {report.n_trajectories} trajectories "
         f"({report.computed} computed now, {rate:.1f} traj/s)"
     )
-    if report.dataset_path is not None:
+    if report.dataset_path is not None and spec.adaptive is not None:
+        import xarray as xr
+
+        with xr.open_zarr(report.dataset_path) as ds:
+            for line in _map_lines(ds, spec.adaptive):
+                typer.echo(line)
+        typer.echo(f"wrote {report.dataset_path}, {out}/points.csv, {out}/study.yaml")
+    elif report.dataset_path is not None:
         import xarray as xr
 
         with xr.open_zarr(report.dataset_path) as ds:
@@ -230,6 +240,25 @@ def sweep(
                     f"uniform grid of {most} seeds needs {uniform} ({uniform - used} saved)"
                 )
         typer.echo(f"wrote {report.dataset_path}, {out}/summary.csv, {out}/study.yaml")
+
+
+def _map_lines(ds, adaptive) -> list[str]:
+    """What an adaptive map found: its points, their seeds and their decisions per level."""
+    import collections
+    import json
+
+    info = json.loads(ds.attrs["adaptive"])
+    n = ds["n"].values
+    lines = [
+        f"map: {info['points']} points ({info['initial_points']} initial, {info['rounds']} "
+        f"rounds), {int(n.min())}-{int(n.max())} seeds a point; stopped: {info['stop']}"
+    ]
+    for level in adaptive.levels:
+        counts = collections.Counter(ds[f"label_{level:g}"].values.tolist())
+        said = ", ".join(f"{label} {counts.get(label, 0)}" for label in
+                         ("holds", "fails", "undecided"))  # fmt: skip
+        lines.append(f"  level {level:g}: {said}")
+    return lines
 
 
 @app.command()
@@ -360,6 +389,14 @@ def validate(
             typer.echo(
                 f"{path}: ok: tuning {spec.config.name!r}, {spec.gains.size} free values "
                 f"({', '.join(g.key for g in spec.gains.free)}), {' and '.join(spec.config.methods)}"
+            )
+        elif is_study and isinstance(data.get("adaptive"), dict):
+            spec = load_study(path, set_ or [])
+            box = spec.adaptive
+            typer.echo(
+                f"{path}: ok: adaptive map {spec.config.name!r} over {', '.join(box.axes)}: "
+                f"{box.initial} initial points x {spec.config.n_seeds} seeds, up to "
+                f"{box.budget} trajectories, levels {', '.join(f'{v:g}' for v in box.levels)}"
             )
         elif is_study:
             spec = load_study(path, set_ or [])

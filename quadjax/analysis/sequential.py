@@ -12,8 +12,10 @@ so that, for each point and level, the probability of *any* wrong decision (``ho
 p < level, or ``fails`` while p >= level), over all looks whatever their number, is at most
 $\\alpha = 1 - $ ``confidence``: a wrong decision needs p outside the interval of some look j,
 which has probability at most $\\alpha_j$ (the union bound). This holds when the sample size of
-look j is fixed before the data are seen, as in refinement rounds: ``n_seeds`` at look 1, then
-``round_seeds`` more a round, up to ``max_seeds`` (a point stops being looked at once decided).
+look j is fixed before the data are seen, as in refinement rounds (``n_seeds`` at look 1, then
+``round_seeds`` more a round, up to ``max_seeds``) and in adaptive maps (each look doubles the
+seeds, up to ``max_seeds``); a point stops being looked at once decided, and which points are
+looked at may depend on anything.
 ``tests/analysis/test_sequential.py`` checks the guarantee on Bernoulli draws of known p.
 """
 
@@ -37,6 +39,13 @@ def refinement_looks(n, n_seeds: int, round_seeds: int) -> np.ndarray:
     one more for each round (the last round may add fewer than ``round_seeds``, up to the cap)."""
     extra = np.maximum(np.asarray(n) - n_seeds, 0)
     return 1 + -(-extra // round_seeds)
+
+
+def doubling_looks(n, n_seeds: int) -> np.ndarray:
+    """The look a point of an adaptive map is at after ``n`` seeds: each look doubles its seeds
+    (``n_seeds``, 2 ``n_seeds``, 4 ``n_seeds``, ..., the last one up to the cap)."""
+    ratio = np.maximum(np.asarray(n, float) / n_seeds, 1.0)
+    return 1 + np.ceil(np.log2(ratio) - 1e-9).astype(int)
 
 
 def sequential_labels(successes, n, look, level: float, confidence: float) -> np.ndarray:

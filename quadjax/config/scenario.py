@@ -478,7 +478,11 @@ def static_keys() -> set[str]:
 
 # Keys only a study or a tuning file has: a scenario command given one says which it is.
 _OTHER_FILES = (
-    ("study", {"axes", "n_seeds", "variants", "design", "refine", "link"}, "quadjax sweep"),
+    (
+        "study",
+        {"axes", "n_seeds", "variants", "design", "refine", "link", "adaptive"},
+        "quadjax sweep",
+    ),
     ("tuning", {"free", "objective", "train", "validation"}, "quadjax tune"),
 )
 

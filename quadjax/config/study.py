@@ -44,6 +44,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from ..analysis.success import SuccessCriterion
 from ..settings import declared_settings
 from ..simulation.metrics import METRIC_UNITS
+from .adaptive import Adaptive, space_filling, to_values
 from .axes import Design, axis_values, design_values, parse_axis
 from .files import (
     ConfigError,
@@ -60,6 +61,9 @@ from .scenario import Scenario, static_keys, valid_scenario_keys
 
 INITIAL_ERROR_AXIS = "initial_error.magnitude"
 VARIANT_DIMENSION = "variant"
+POINT_DIMENSION = "point"  # the one dimension of an adaptive study: its points
+# What an adaptive study cannot have beside its box (its points are not a grid)
+NOT_WITH_ADAPTIVE = ("axes", "link", "design", "refine", "variants", "keep_trajectories")
 # Keys that shape the compiled program: one study compiles one kernel, so they cannot be axes.
 STATIC_KEYS = static_keys()
 SCALAR_VECTOR_KEYS = {"controller.poles_xi"}  # a number p sweeps the triple pole (p, p, p)
@@ -154,6 +158,7 @@ class StudyConfig(_Strict):
     metrics: list[str] | None = None  # kept metrics (default: all)
     keep_trajectories: Annotated[int, Field(ge=0)] = 0  # full trajectories of the first seeds
     refine: Refine | None = None  # adaptive seeds for undecided cells
+    adaptive: Adaptive | None = None  # points placed on the boundary of a box, not a grid
     variants: list[dict[str, Any]] = []  # scenario overrides (and an optional name) per design
     pilot: Pilot = Pilot()  # `pilot: false`: no pilot (every variant at its scenario's numerics)
     numerics: dict[str, VariantNumerics] = {}  # variant label -> chosen (written by the run)
@@ -178,7 +183,10 @@ class StudyConfig(_Strict):
             for name in self.metrics:
                 if name not in METRIC_UNITS:
                     raise InvalidKey("metrics", f"unknown metric {name!r}")
-        if INITIAL_ERROR_AXIS in self.axes and self.initial_error is None:
+        box = self.adaptive.keys if self.adaptive is not None else []
+        if (INITIAL_ERROR_AXIS in self.axes or INITIAL_ERROR_AXIS in box) and (
+            self.initial_error is None
+        ):
             self.initial_error = InitialError()
         return self
 
@@ -222,8 +230,15 @@ class Study:
     def n_variants(self) -> int:
         return len(self.variants)
 
+    @property
+    def adaptive(self) -> Adaptive | None:
+        """The box of an adaptive study (its grid is then the initial design), else None."""
+        return self.config.adaptive
+
     def variant_of_points(self, point):
         """The variant of each grid point (the variant is the grid's first dimension)."""
+        if self.n_variants == 1:  # also the points an adaptive study adds beyond its grid
+            return np.zeros(np.shape(point), int)
         return np.asarray(point) // (self.n_points // self.n_variants)
 
     def variant_scenario(self, variant: int) -> Scenario:
@@ -336,7 +351,7 @@ class Study:
         doc.pop("numerics", None)
         if changed:
             doc["numerics"] = changed
-        if self.config.refine is None:
+        if self.config.refine is None and self.config.adaptive is None:
             for name in declared_settings(SuccessCriterion):
                 doc["scenario"]["metrics"].pop(name, None)
         text = json.dumps(doc, sort_keys=True)
@@ -418,6 +433,8 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
                 raise ConfigError(f"{source}: design.log: {key} has no range")
 
     base = base_scenario(config.base, config.scenario, path, source)
+    if config.adaptive is not None:
+        _check_adaptive(config, raw, base, source)
     dimensions = _dimensions(config, axes, source)
     axis_keys = {k for d in dimensions for k in d.values}
     variants, labels = _variants(config, axis_keys, source)
@@ -445,6 +462,8 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
         try:
             scenarios.append(validate_mapping(data, source, Scenario))
         except ConfigError as exc:
+            if config.adaptive is not None:
+                raise _box_error(exc, source) from None
             if variant is not None and exc.args[0].split(": ")[1] in variants[variant]:
                 raise ConfigError(
                     f"{source}: variants[{variant}].{str(exc).split(': ', 1)[1]}"
@@ -592,10 +611,12 @@ def expand_study_mapping(study: Mapping) -> dict:
 
 
 def apply_study_overrides(raw: dict, overrides: list[str], source: str) -> dict:
-    """``--set`` for studies: ``n_seeds=4`` sets a study key, ``axes.plant.m=[0.5, 0.6]`` an axis,
-    and any scenario key (``sensor.noise_std=0``) goes into the inline scenario."""
+    """``--set`` for studies: ``n_seeds=4`` sets a study key, ``adaptive.budget=4000`` one of an
+    adaptive map's, ``axes.plant.m=[0.5, 0.6]`` an axis, and any scenario key
+    (``sensor.noise_std=0``) goes into the inline scenario."""
     fields = set(StudyConfig.model_fields)
-    return apply_file_overrides(raw, overrides, source, fields, ("axes", "scenario"))
+    return apply_file_overrides(raw, overrides, source, fields, ("axes", "scenario"),
+                                nested_fields={"adaptive"})  # fmt: skip
 
 
 def _magnitude_bounds(initial_error: InitialError | None) -> tuple[float, float]:
@@ -627,7 +648,47 @@ def _dimensions(config: StudyConfig, axes: dict, source: str) -> list[Dimension]
         seen.update(group)
     if config.design is not None:
         dimensions.append(Dimension("design", design_values(config.design, config.seed)))
+    if config.adaptive is not None:  # the grid of an adaptive study is its initial design
+        unit = space_filling(config.adaptive, config.adaptive.initial, config.seed)
+        dimensions.append(Dimension(POINT_DIMENSION, to_values(config.adaptive, unit)))
     return dimensions
+
+
+def _check_adaptive(config: StudyConfig, raw: Mapping, base: dict, source: str) -> None:
+    """One-line errors for an adaptive study: its keys, its budget, and every corner of its box
+    valid as a scenario (so that every point inside is)."""
+    adaptive = config.adaptive
+    for name in NOT_WITH_ADAPTIVE:
+        if raw.get(name):
+            raise ConfigError(
+                f"{source}: {name}: an adaptive study places its own points in its box "
+                f"(adaptive.axes); it has no {name} (run a grid study for them)"
+            )
+    for key in adaptive.axes:
+        _check_axis_key(key, "adaptive.axes", source)
+    first = adaptive.initial * config.n_seeds
+    if adaptive.budget < first:
+        raise ConfigError(
+            f"{source}: adaptive.budget: {adaptive.budget} trajectories is less than the initial "
+            f"design ({adaptive.initial} points x {config.n_seeds} seeds = {first})"
+        )
+    keys = adaptive.keys
+    for corner in itertools.product(*(adaptive.axes[k].bounds for k in keys)):
+        data = base
+        for key, value in zip(keys, corner):
+            if key != INITIAL_ERROR_AXIS:
+                data = set_dotted(data, key, float(value))
+        try:
+            validate_mapping(data, source, Scenario)
+        except ConfigError as exc:
+            raise _box_error(exc, source) from None
+
+
+def _box_error(exc: ConfigError, source: str) -> ConfigError:
+    """A scenario error at a point of an adaptive box, attributed to the box's axis."""
+    message = str(exc).split(": ", 1)[1]
+    return ConfigError(f"{source}: adaptive.axes.{message.split(': ', 1)[0]}.bounds: "
+                       f"{message.split(': ', 1)[-1]} (at a corner of the box)")  # fmt: skip
 
 
 def resolved_yaml(study: Study) -> str:

@@ -54,6 +54,18 @@ def study_attrs(study: Study) -> dict:
     }
 
 
+def results_attrs(study: Study, out: Path, chunk_size: int) -> dict:
+    """The attributes of a results store: the study, its provenance and what it cost."""
+    return {
+        **study_attrs(study),
+        "chunk_size": chunk_size,
+        "versions": json.dumps(store.package_versions()),
+        "git_commit": store.git_commit(),
+        "devices": json.dumps(store.device_description()),
+        "wall_time_s": store.wall_time(out),
+    }
+
+
 def _precision(study: Study) -> str:
     """``float64``, ``float32``, or ``per variant`` when the variants differ."""
     values = {precision(study.variant_spec(v)) for v in range(study.n_variants)}
@@ -133,14 +145,7 @@ def assemble(study: Study, out: Path, n_chunks: int, chunk_size: int) -> Path:
     ds = xr.Dataset(
         variables,
         coords={"seed": ("seed", np.arange(n_seeds_stored)), **grid_coords(study)},
-        attrs={
-            **study_attrs(study),
-            "chunk_size": chunk_size,
-            "versions": json.dumps(store.package_versions()),
-            "git_commit": store.git_commit(),
-            "devices": json.dumps(store.device_description()),
-            "wall_time_s": store.wall_time(out),
-        },
+        attrs=results_attrs(study, out, chunk_size),
     )
     path = out / "results.zarr"
     tmp = out / f".results.zarr.tmp-{os.getpid()}"

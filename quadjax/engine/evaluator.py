@@ -46,6 +46,7 @@ class TrajectoryEvaluator:
         self.split = DeviceSplit(devices, per_device_count(chunk_size, len(devices)))
         self.chunk_size = chunk_size
         self.params = stacked_params(study) if params is None else params
+        self.error_bounds = study.error_bounds  # per row of params: initial-error magnitudes
         self.executables = {}  # variant -> one compiled kernel per device
         self.kernels = {}  # variant -> the partitioned kernel (spmd)
         if spmd:
@@ -59,7 +60,7 @@ class TrajectoryEvaluator:
         point, seed = pad_rows((point, seed), self.split.size)
         return (
             jax.tree.map(lambda leaf: leaf[point], self.params),
-            self.study.error_bounds[point],
+            self.error_bounds[point],
             seed.astype(np.int64),
         )
 

@@ -20,7 +20,8 @@ import jax
 
 from ..config.study import Study, resolved_yaml
 from . import store
-from .assemble import assemble, base_outcomes, noise_std_by_point
+from .adaptive import AdaptiveRun, assemble_map
+from .assemble import assemble, base_outcomes, noise_std_by_point, results_attrs
 from .batching import per_device_count
 from .evaluator import TrajectoryEvaluator
 from .kernel import outcome_names
@@ -139,6 +140,21 @@ def run_sweep(
 
         multihost_utils.sync_global_devices("quadjax-sweep-parts-written")
     dataset_path = None
+    if study.adaptive is not None:  # every process runs the rounds; process 0 plans them
+        with store.lock(out, process_index):
+            start_time = time.perf_counter()
+            runner = runner or TrajectoryEvaluator(study, devices, chunk_size, spmd)
+            base = base_outcomes(study, out, n_chunks, names)
+            adaptive = AdaptiveRun(study, out, runner, names, base)
+            computed += adaptive.run(on_round=on_chunk, log=log if process_index == 0 else None)
+            seconds = time.perf_counter() - start_time
+            store.add_wall_time(out, process_index, seconds)
+            wall += seconds
+        _sync_processes(process_count, "quadjax-adaptive-done")
+        if process_index == 0:
+            store.remove_stale_temporaries(out)
+            dataset_path = assemble_map(adaptive, base, results_attrs(study, out, chunk_size))
+        return SweepReport(out, adaptive.state.spent, computed, wall, dataset_path, pilot, repaired)
     if process_index == 0:
         store.remove_stale_temporaries(out)  # every process has written its parts
         if study.config.refine is not None:  # on process 0, once the base sweep is complete
@@ -154,6 +170,13 @@ def run_sweep(
                 wall += seconds
         dataset_path = assemble(study, out, n_chunks, chunk_size)
     return SweepReport(out, n_total, computed, wall, dataset_path, pilot, repaired)
+
+
+def _sync_processes(process_count: int, name: str) -> None:
+    if process_count > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
 
 
 def _run_chunks(runner: TrajectoryEvaluator, out: Path, todo: list[int], names, progress,

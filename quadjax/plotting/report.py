@@ -176,13 +176,15 @@ def write_report(
     theorem1_summary: str | None = None,
     pilot: PilotResult | None = None,
     unread_axes: dict[str, list[str]] | None = None,
+    adaptive: dict | None = None,
 ) -> Path:
     """Write the report of a results dataset to ``out`` (``RESULTS/report.html``).
 
     ``figures`` are (PNG path, sentence) pairs; ``theorem1`` the per-grid-point table of
     :func:`quadjax.analysis.theorem1.certified_table`, with its summary sentence; ``pilot`` the
     pilot that chose the step and precision (``RESULTS/pilot.json``), if one ran;
-    ``unread_axes`` the axes each variant's designs do not read (:meth:`Study.unread_axes`).
+    ``unread_axes`` the axes each variant's designs do not read (:meth:`Study.unread_axes`);
+    ``adaptive`` the summary of an adaptive map (its dataset's ``adaptive`` attribute).
     """
     out = Path(out)
     study_yaml = ds.attrs.get("study", "")
@@ -217,6 +219,19 @@ def write_report(
             f"<figure><img alt='{html.escape(Path(path).stem)}' src='data:image/png;base64,{data}'>"
             f"<figcaption>{html.escape(sentence)}</figcaption></figure>"
         )
+    if adaptive is not None:
+        parts.append("<h2>Adaptive map: the budget and where it went</h2>")
+        spent = pd.DataFrame([{
+            "budget": adaptive["budget"], "trajectories spent": adaptive["spent"],
+            "points": adaptive["points"], "initial points": adaptive["initial_points"],
+            "rounds": adaptive["rounds"], "why it stopped": adaptive["stop"],
+            "model length scales (box units)": ", ".join(f"{v:.3g}" for v in
+                                                         adaptive["length_scales"]),
+        }])  # fmt: skip
+        parts.append(table_html(spent, ("why it stopped", "model length scales (box units)")))
+        parts.append("<p>Each point's decisions, seeds and interval: <code>RESULTS/points.csv"
+                     "</code>; the histogram above shows the seeds by distance to the boundary."
+                     "</p>")  # fmt: skip
     parts += [
         "<h2>Divergence reasons</h2>",
         table_html(divergence_counts(ds), ("reason", "meaning")),
