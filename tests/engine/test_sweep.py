@@ -1,6 +1,7 @@
 """The sweep engine end to end: dataset layout, determinism, resume, faults, scale-out."""
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -121,19 +122,27 @@ def test_summary_and_resolved_study(reference, reference_folder, study_file):
     assert (out / "study.yaml").read_text().startswith("name: small")
 
 
-@pytest.mark.parametrize("chunk_size", [1, 7, 64])
+# The sub-batch test runs the sweep's program of chunks of seven: one worker runs both.
+shares_chunks_of_seven = pytest.mark.xdist_group("sweep-chunks-of-seven")
+
+
+@pytest.mark.parametrize("chunk_size", [1, pytest.param(7, marks=shares_chunks_of_seven), 64])
 def test_chunk_size_does_not_change_results(reference, study_file, tmp_path, chunk_size):
     run_sweep(load_study(study_file), tmp_path, chunk_size=chunk_size, progress=False)
     assert_equal_to_rounding(xr.open_zarr(tmp_path / "results.zarr").load(), reference)
 
 
+@shares_chunks_of_seven
 def test_sub_batches_do_not_change_results(study_file):
     study = load_study(study_file)
-    index = np.arange(8)
-    evaluator = TrajectoryEvaluator(study, jax.local_devices()[:1], 8)
-    inputs = evaluator.inputs(index // study.config.n_seeds, index % study.config.n_seeds)
-    whole = jax.device_get(make_kernel(study)(*inputs))
-    in_threes = jax.device_get(make_kernel(study, sub_batch=3)(*inputs))  # 3 + 3 + 2 (+1 pad)
+    index = np.arange(7)
+    point, seed = index // study.config.n_seeds, index % study.config.n_seeds
+    evaluator = TrajectoryEvaluator(study, jax.local_devices()[:1], 7)
+    # The whole batch in one go: the sweep's own program for chunks of seven (the chunk-size
+    # test's), against the same kernel run in sub-batches of three.
+    whole = evaluator.evaluate_pairs(point, seed)
+    inputs = evaluator.inputs(point, seed)
+    in_threes = jax.device_get(make_kernel(study, sub_batch=3)(*inputs))  # 3 + 3 + 1 (+2 pad)
     for name in whole:
         np.testing.assert_allclose(in_threes[name], whole[name], rtol=1e-11, err_msg=name)
 
@@ -259,14 +268,22 @@ def test_two_processes_split_the_work(reference, study_file, tmp_path, cli_env):
 
 @pytest.mark.slow
 def test_kept_kernel_is_reused_and_a_damaged_one_rebuilt(reference, study_file, tmp_path, cli_env):
-    env = dict(cli_env, QUADJAX_CACHE_DIR=str(tmp_path / "cache"))
-    cli("sweep", study_file, "--out", tmp_path / "first", env=env)
-    kernels = list((tmp_path / "cache" / "quadjax-kernels").iterdir())
+    # A cache folder of its own, which starts with the session's compiled programs but none of
+    # its kept kernels: the kernel is kept here by the first sweep, and XLA compiles nothing
+    # (the sweeps run in the reference's chunks, whose program the session compiled).
+    cache = tmp_path / "cache"
+    shutil.copytree(os.environ["QUADJAX_CACHE_DIR"], cache,
+                    ignore=shutil.ignore_patterns("quadjax-kernels"))  # fmt: skip
+    assert not (cache / "quadjax-kernels").exists()
+    env = dict(cli_env, QUADJAX_CACHE_DIR=str(cache))
+    chunks = ["--chunk-size", CHUNK]
+    cli("sweep", study_file, "--out", tmp_path / "first", *chunks, env=env)
+    kernels = list((cache / "quadjax-kernels").iterdir())
     assert len(kernels) == 1 and kernels[0].stat().st_size > 1000
     kernels[0].write_bytes(b"not a serialized module")
-    cli("sweep", study_file, "--out", tmp_path / "second", env=env)
+    cli("sweep", study_file, "--out", tmp_path / "second", *chunks, env=env)
     assert kernels[0].stat().st_size > 1000  # rebuilt
-    cli("sweep", study_file, "--out", tmp_path / "third", env=env)  # from the kept kernel
+    cli("sweep", study_file, "--out", tmp_path / "third", *chunks, env=env)  # from the kept kernel
     first, second, third = (
         xr.open_zarr(tmp_path / name / "results.zarr").load()
         for name in ("first", "second", "third")
