@@ -103,7 +103,8 @@ def test_sweep_equals_the_command_line(swept, study_file, tmp_path):
     cli("sweep", study_file, "--out", tmp_path / "cli", "--chunk-size", 5, env=env)
     from_cli = quadjax.open_results(tmp_path / "cli")
     assert_equal_to_rounding(from_python, from_cli)
-    in_memory = quadjax.sweep(study_file)  # no folder: computed in a temporary one
+    # no folder: computed in a temporary one (in the fixture's chunks: the program it compiled)
+    in_memory = quadjax.sweep(study_file, chunk_size=5)
     assert_equal_to_rounding(in_memory, from_cli)
     assert from_python.attrs["precision"] == "float64"
     # A mapping in the study-file form gives the same study.

@@ -3,6 +3,7 @@
 import errno
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -147,6 +148,9 @@ def uninterrupted(study_file, tmp_path_factory):
 def test_repeated_sigkill_and_resume(study_file, uninterrupted, tmp_path):
     """Kill the sweep process at random moments, several times; the resumed dataset is exact."""
     out = tmp_path / "out"
+    # The processes share a copy of the session's compilation cache, which holds the program of
+    # the uninterrupted run: a process killed while writing a cache entry damages only the copy.
+    shutil.copytree(os.environ["QUADJAX_CACHE_DIR"], tmp_path / "cache")
     env = dict(os.environ, QUADJAX_CACHE_DIR=str(tmp_path / "cache"))
     command = [sys.executable, "-m", "quadjax", "sweep", str(study_file), "--out", str(out),
                "--chunk-size", "2"]  # fmt: skip
