@@ -32,3 +32,58 @@ def pytest_unconfigure(config):
 def paper():
     """The paper's scenario (section 6) as a validated Scenario."""
     return quadjax.load_scenario()
+
+
+# -- scheduling over test workers (pytest -n auto, --dist loadgroup) ---------------------------
+#
+# Most of the suite's time is XLA compiling programs, and a worker compiles each program once:
+# the tests of a module share its programs and module fixtures, so each module (or each
+# xdist_group a test names) is one unit of work, run by one worker. The units are handed out
+# longest first (pyproject.toml's --no-loadscope-reorder keeps this order), so that no long
+# unit starts last. Estimated seconds of the longest units on a 2-core machine; a unit not
+# listed counts one second a test.
+UNIT_SECONDS = {
+    "tests/engine/test_sweep.py": 350,
+    "tests/engine/test_variants.py": 280,
+    "tests/test_cli.py": 270,
+    "api": 200,
+    "tune": 180,
+    "report": 150,
+    "tests/engine/test_adaptive.py": 150,
+    "objective-differences": 100,
+    "tests/engine/test_reliability.py": 100,
+    "closed-loop-gradients": 90,
+    "pilot": 90,
+    "tests/model/test_rival_controllers.py": 80,
+    "sweep-chunks-of-seven": 70,
+    "tests/test_walkthrough.py": 70,
+    "tests/model/test_controller.py": 60,
+    "tests/simulation/test_closed_loop.py": 60,
+    "refine": 50,
+    "tests/model/test_rival_observers.py": 50,
+    "tests/model/test_wind.py": 50,
+    "tests/analysis/test_theorem1.py": 45,
+    "tests/model/test_actuators.py": 40,
+    "tests/model/test_observer.py": 35,
+    "tests/test_benchmark.py": 35,
+}
+
+
+def _unit(item) -> str:
+    groups = sorted(str(m.args[0] if m.args else m.kwargs.get("name", "default"))
+                    for m in item.iter_markers("xdist_group"))  # fmt: skip
+    return "_".join(groups) if groups else item.nodeid.split("::")[0]
+
+
+def pytest_collection_modifyitems(config, items):
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return  # one process: pytest's own order, module by module
+    units, first = {}, {}
+    for index, item in enumerate(items):
+        unit = _unit(item)
+        if not any(item.iter_markers("xdist_group")):
+            item.add_marker(pytest.mark.xdist_group(unit))
+        units[unit] = units.get(unit, 0) + 1
+        first.setdefault(unit, index)
+    seconds = {unit: UNIT_SECONDS.get(unit, count) for unit, count in units.items()}
+    items.sort(key=lambda item: (-seconds[_unit(item)], first[_unit(item)]))
