@@ -5,12 +5,15 @@
 Each study of ``configs/`` named below goes to ``OUT/<name>/`` (resumed if already there). The
 high-gain trade-off study (``theta_noise``) also gets the best Theta per noise level, its
 interval and the fitted slope against the noise, in ``OUT/theta_noise/best_theta.csv`` and
-``best_theta.png``.
+``best_theta.png``; the four-dimensional adaptive map (``region_4d``) the best Theta per
+(k_xi, pole, initial error) by its model, in ``OUT/region_4d/best_theta.csv``, and its model
+against a direct run at the paper's gains, in ``OUT/region_4d/spot_check.csv``.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 
@@ -35,6 +38,8 @@ STUDIES = {
     "compare_controllers": ({"x": "plant.m", "y": "disturbance.gust_intensity"}, False),
     "compare_observers": ({"x": "observer.theta", "y": "sensor.noise_std"}, False),
     "actuators": ({"x": "plant.motor_tau", "y": "plant.omega_max"}, False),
+    # an adaptive map: its figures are every pair of its axes
+    "region_4d": ({}, False),
 }
 
 
@@ -77,6 +82,71 @@ def best_theta(results, confidence: float = 0.95):
         x, y = np.log(fit["sensor.noise_std"]), np.log(fit[column])
         slopes[column] = float(np.polyfit(x, y, 1)[0])
     return frame, slopes
+
+
+def best_theta_4d(results, magnitudes=(0.1, 0.316), points: int = 96):
+    """From an adaptive map over (Theta, k_xi, pole, initial error): per (k_xi, pole, error
+    size), the Theta of highest estimated success rate and the range of Theta where the
+    estimated rate is at least 0.5 and 0.9 (quadjax.region's model, on a log grid of Theta)."""
+    import pandas as pd
+
+    rows = []
+    estimate = quadjax.region(results, 0.5)
+    thetas = np.geomspace(0.5, 8, points)
+    for k_xi, pole, magnitude in itertools.product((4, 6, 10, 20, 40), (-1.0, -1.5, -2.0, -3.0, -4.0),
+                                                   magnitudes):  # fmt: skip
+        rate = estimate.predict({"observer.theta": thetas, "controller.k_xi": np.full(points, k_xi),
+                                 "controller.poles_xi": np.full(points, pole),
+                                 "initial_error.magnitude": np.full(points, magnitude)})["success_rate"]  # fmt: skip
+        row = {"controller.k_xi": k_xi, "controller.poles_xi": pole,
+               "initial_error.magnitude": magnitude, "best_theta": thetas[np.argmax(rate)],
+               "best_rate": rate.max()}  # fmt: skip
+        for level in (0.5, 0.9):
+            inside = thetas[rate >= level]
+            row[f"theta_low_{level:g}"] = inside.min() if inside.size else np.nan
+            row[f"theta_high_{level:g}"] = inside.max() if inside.size else np.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def spot_check_4d(results, magnitudes=(0.1, 0.3, 1.0), seeds: int = 128):
+    """The map's model against a direct run at the paper's gains (Theta = 2, k_xi = 10, pole
+    -2): ``seeds`` fresh trajectories per initial error size (the map's seed stream, step and
+    precision), their rate and 95 % interval beside the model's estimate."""
+    import json
+
+    import pandas as pd
+
+    from quadjax.analysis.cells import clopper_pearson
+
+    study = yaml_load(results / "study.yaml")
+    numerics = json.loads((results / "pilot.json").read_text())["numerics"]["base"]
+    doc = {
+        "name": "region_4d_spot_check",
+        "base": str(ROOT / "configs" / "paper.yaml"),
+        "scenario": {"sim.dt": numerics["sim.dt"], "sim.precision": numerics["sim.precision"]},
+        "axes": {"initial_error.magnitude": list(magnitudes)},
+        "initial_error": study["initial_error"],
+        "n_seeds": seeds,
+        "seed": study["seed"],
+        "pilot": False,
+    }
+    ok = quadjax.success(quadjax.sweep(doc)).sum("seed").values
+    low, high = clopper_pearson(ok, seeds)
+    paper = {"observer.theta": 2.0, "controller.k_xi": 10.0, "controller.poles_xi": -2.0}
+    query = {key: np.full(len(magnitudes), value) for key, value in paper.items()}
+    query["initial_error.magnitude"] = np.asarray(magnitudes)
+    model = quadjax.region(results, 0.9).predict(query)
+    return pd.DataFrame({"initial_error.magnitude": magnitudes, "n": seeds, "successes": ok,
+                         "success_rate": ok / seeds, "ci_low": low, "ci_high": high,
+                         "model_success_rate": model["success_rate"],
+                         "model_probability_0.9": model["probability"]})  # fmt: skip
+
+
+def yaml_load(path):
+    import yaml
+
+    return yaml.safe_load(Path(path).read_text())
 
 
 def best_theta_figure(frame, slopes, path):
@@ -164,6 +234,13 @@ def main(argv=None):
         print(f"  report: {made['report']}")
         if made["theorem1"] is not None:
             print(f"  {made['report'].parent / 'theorem1.csv'}")
+        if name == "region_4d":
+            frame = best_theta_4d(out)
+            frame.to_csv(out / "best_theta.csv", index=False)
+            print(frame.round(3).to_string(index=False))
+            check = spot_check_4d(out)
+            check.to_csv(out / "spot_check.csv", index=False)
+            print(check.round(3).to_string(index=False))
         if name == "theta_noise":
             results = quadjax.open_results(out)
             frame, slope = best_theta(results)

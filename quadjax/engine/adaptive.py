@@ -102,8 +102,8 @@ def point_scenarios(study: Study, unit: np.ndarray) -> tuple[list[Scenario], np.
     return scenarios, np.asarray(bounds, float).reshape(-1, 2)
 
 
-def stack_params(scenarios: list[Scenario]):
-    rows = [scenario.params(array=np.asarray) for scenario in scenarios]
+def stack_params(rows: list):
+    """Per-point parameters (``Scenario.params``) as one PyTree with a leading point axis."""
     return jax.tree.map(lambda *leaves: np.stack(leaves), *rows)
 
 
@@ -308,10 +308,9 @@ class AdaptiveRun:
     def __init__(self, study: Study, out: Path, evaluator, names: list[str], base: dict):
         self.study, self.out, self.evaluator, self.names = study, out, evaluator, names
         unit = initial_unit(study)
-        scenarios = study.scenarios
-        self.scenarios = list(scenarios)
+        self.rows = [scenario.params(array=np.asarray) for scenario in study.scenarios]
         self.bounds = np.asarray(study.error_bounds, float)
-        self.noise_std = np.asarray([s.params(array=np.asarray).noise_std for s in scenarios])
+        self.noise_std = np.asarray([row.noise_std for row in self.rows])
         n_points, n_seeds = study.n_points, study.config.n_seeds
         point = np.repeat(np.arange(n_points), n_seeds)
         flat = {name: np.asarray(base[name]).reshape(-1) for name in names}
@@ -331,11 +330,10 @@ class AdaptiveRun:
         if len(new_unit) == 0:
             return
         scenarios, bounds = point_scenarios(self.study, new_unit)
-        self.scenarios.extend(scenarios)
+        rows = [scenario.params(array=np.asarray) for scenario in scenarios]
+        self.rows.extend(rows)
         self.bounds = np.concatenate([self.bounds, bounds])
-        self.noise_std = np.concatenate(
-            [self.noise_std, [s.params(array=np.asarray).noise_std for s in scenarios]]
-        )
+        self.noise_std = np.concatenate([self.noise_std, [row.noise_std for row in rows]])
         s = self.state
         s.unit = np.concatenate([s.unit, new_unit])
         s.n = np.concatenate([s.n, np.zeros(len(new_unit), int)])
@@ -362,7 +360,7 @@ class AdaptiveRun:
                         f"{plan.reason}")  # fmt: skip
                 return computed
             self.add_points(plan.new_unit, round_index)
-            self.evaluator.params = stack_params(self.scenarios)
+            self.evaluator.params = stack_params(self.rows)
             self.evaluator.error_bounds = self.bounds
             names = ["point", "seed", *self.names]
             n_chunks = -(-len(plan.point) // chunk_size)
@@ -370,7 +368,11 @@ class AdaptiveRun:
                 path = chunk_path(self.out, round_index, chunk)
                 stored = _load(path, names)
                 sl = slice(chunk * chunk_size, (chunk + 1) * chunk_size)
-                if stored is not None and np.array_equal(stored["point"], plan.point[sl]):
+                if (
+                    stored is not None
+                    and np.array_equal(stored["point"], plan.point[sl])
+                    and np.array_equal(stored["seed"], plan.seed[sl])
+                ):
                     continue
                 part = self.evaluator.evaluate_pairs(plan.point[sl], plan.seed[sl])
                 _save(path, {"point": plan.point[sl], "seed": plan.seed[sl],

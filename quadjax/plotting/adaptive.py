@@ -1,12 +1,13 @@
 """Figures of an adaptive map: its points and estimated boundary on every pair of axes.
 
-For each level, one figure holds a panel per pair of the box's axes: the points projected on the
-pair, coloured by their sequential decision (``holds``, ``fails``, ``undecided``) and sized by
-their seeds, over the model's probability that the region holds (:mod:`quadjax.analysis.region`)
-on a slice through the other axes, with the estimated boundary (the model's mean rate at the
-level) drawn on that slice. The slice is through the paper's value of each other axis where
-the box holds it, else the box's middle (``where`` chooses others). A histogram shows where the
-seeds went: by each point's distance to the estimated boundary.
+For each level, one figure holds a panel per pair of the box's axes: the model's probability
+that the region holds (:mod:`quadjax.analysis.region`) on a slice through the other axes, the
+estimated boundary on that slice (the model's mean rate at the level), and the points near the
+slice (within :data:`SLICE_WIDTH` of it on every other axis, in box units), coloured by their
+sequential decision (``holds``, ``fails``, ``undecided``) and sized by their seeds. The slice is
+through the paper's value of each other axis where the box holds it, else the box's middle
+(``where`` chooses others). A second figure projects every point on each pair; a histogram shows
+where the seeds went, by each point's distance to the estimated boundary.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ from pathlib import Path
 import numpy as np
 
 LABEL_COLOURS = {"holds": "#1a9850", "undecided": "#999999", "fails": "#d73027"}
-SLICE_RESOLUTION = 64  # model evaluations per side of a panel
+SLICE_RESOLUTION = 48  # model evaluations per side of a panel
+DPI = 100
+SLICE_WIDTH = 0.125  # points this close to a slice (box units, every other axis) are drawn on it
 
 
 def slice_values(ds, adaptive, where: Mapping[str, float] | None = None) -> dict[str, float]:
@@ -71,8 +74,17 @@ def boundary_distance(region, ds, adaptive, pool: int = 8192, seed: int = 0) -> 
     return distance
 
 
-def region_figure(ds, level: float, where=None):
-    """The figure of one level (every pair of axes) and the table of its slices' model values."""
+def _plain_ticks(axes) -> None:
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    for axis in (axes.xaxis, axes.yaxis):
+        axis.set_major_formatter(ScalarFormatter())
+        axis.set_minor_formatter(NullFormatter())
+
+
+def region_figure(ds, level: float, where=None, projection: bool = False):
+    """The figure of one level (every pair of axes) and the table of its slices' model values;
+    with ``projection``, every point projected on each pair and no model."""
     import matplotlib.pyplot as plt
     import pandas as pd
 
@@ -89,6 +101,10 @@ def region_figure(ds, level: float, where=None):
                                 squeeze=False, constrained_layout=True)  # fmt: skip
     labels = ds[f"label_{level:g}"].values
     n = ds["n"].values
+    from ..config.adaptive import to_unit
+
+    unit = to_unit(adaptive, {key: ds[key].values for key in keys})
+    unit_fixed = to_unit(adaptive, {key: [value] for key, value in fixed.items()})[0]
     rows = []
     image = None
     for i, j in itertools.product(range(side), range(side)):
@@ -99,38 +115,49 @@ def region_figure(ds, level: float, where=None):
         xs, ys = _grid_of(adaptive.axes[keys[a]], SLICE_RESOLUTION), _grid_of(
             adaptive.axes[keys[b]], SLICE_RESOLUTION)  # fmt: skip
         X, Y = np.meshgrid(xs, ys)
-        query = {key: np.full(X.shape, value) for key, value in fixed.items()}
-        query[keys[a]], query[keys[b]] = X, Y
-        predicted = estimate.predict(query)
-        image = axes.pcolormesh(X, Y, predicted["probability"], cmap="RdYlGn", vmin=0, vmax=1,
-                                shading="auto", alpha=0.55, rasterized=True)  # fmt: skip
-        rate = predicted["success_rate"]
-        if rate.min() < level < rate.max():
-            axes.contour(X, Y, rate, levels=[level], colors="k", linewidths=1.6)
+        others = [k for k in keys if k not in (keys[a], keys[b])]
+        shown = np.ones(len(n), bool)
+        if not projection:
+            query = {key: np.full(X.shape, value) for key, value in fixed.items()}
+            query[keys[a]], query[keys[b]] = X, Y
+            predicted = estimate.predict(query)
+            image = axes.pcolormesh(X, Y, predicted["probability"], cmap="RdYlGn", vmin=0,
+                                    vmax=1, shading="auto", alpha=0.55, rasterized=True)  # fmt: skip
+            rate = predicted["success_rate"]
+            if rate.min() < level < rate.max():
+                axes.contour(X, Y, rate, levels=[level], colors="k", linewidths=1.6)
+            for c in (keys.index(k) for k in others):
+                shown &= np.abs(unit[:, c] - unit_fixed[c]) <= SLICE_WIDTH
+            for index in np.ndindex(X.shape):
+                rows.append({"x_axis": keys[a], "y_axis": keys[b],
+                             **{k: float(query[k][index]) for k in keys},
+                             "probability": float(predicted["probability"][index]),
+                             "success_rate": float(rate[index])})  # fmt: skip
         for label, colour in LABEL_COLOURS.items():
-            mine = labels == label
-            axes.scatter(ds[keys[a]].values[mine], ds[keys[b]].values[mine], s=6 + 2 * np.sqrt(n[mine]),
-                         c=colour, edgecolors="k", linewidths=0.3, label=label)  # fmt: skip
+            mine = (labels == label) & shown
+            size = 3.0 if projection else 6 + 2 * np.sqrt(n[mine])  # a projection: every point
+            axes.scatter(ds[keys[a]].values[mine], ds[keys[b]].values[mine], s=size, c=colour,
+                         edgecolors="none" if projection else "k", linewidths=0.3, label=label,
+                         rasterized=True)  # fmt: skip
         for name, axis in (("x", adaptive.axes[keys[a]]), ("y", adaptive.axes[keys[b]])):
             getattr(axes, f"set_{name}scale")("log" if axis.scale == "log" else "linear")
         axes.set_xlabel(axis_label(keys[a]))
         axes.set_ylabel(axis_label(keys[b]))
-        others = [k for k in keys if k not in (keys[a], keys[b])]
-        if others:
-            axes.set_title("slice: " + ", ".join(f"{k.split('.')[-1]}={fixed[k]:.3g}" for k in others),
-                           fontsize=8)  # fmt: skip
-        for index in np.ndindex(X.shape):
-            rows.append({"x_axis": keys[a], "y_axis": keys[b],
-                         **{k: float(query[k][index]) for k in keys},
-                         "probability": float(predicted["probability"][index]),
-                         "success_rate": float(rate[index])})  # fmt: skip
+        _plain_ticks(axes)
+        axes.set_xlim(*adaptive.axes[keys[a]].bounds)
+        axes.set_ylim(*adaptive.axes[keys[b]].bounds)
+        if others and not projection:
+            axes.set_title(
+                "slice: " + ", ".join(f"{k.split('.')[-1]}={fixed[k]:.3g}" for k in others)
+                + f" ({int(shown.sum())} points within {SLICE_WIDTH:g})", fontsize=8)  # fmt: skip
     handles, names = grid[side - 1, 0].get_legend_handles_labels()
     figure.legend(handles, names, loc="outside lower center", ncols=3, fontsize=8,
                   title="points (area: seeds)")  # fmt: skip
     if image is not None:
         figure.colorbar(image, ax=grid, shrink=0.6, label=f"P(success probability >= {level:g})")
     info = json.loads(ds.attrs["adaptive"])
-    figure.suptitle(f"adaptive map at level {level:g}: {info['points']} points, "
+    kind = "every point projected" if projection else "slices"
+    figure.suptitle(f"adaptive map at level {level:g} ({kind}): {info['points']} points, "
                     f"{info['spent']} trajectories", fontsize=10)  # fmt: skip
     return figure, pd.DataFrame(rows)
 
@@ -177,19 +204,28 @@ def plot_adaptive(ds, out_dir: str | Path, levels=None, where=None, fmt: str = "
         figure, table = region_figure(ds, level, where)
         stem = f"region_{level:g}"
         for suffix in {fmt, "png"}:
-            figure.savefig(out_dir / f"{stem}.{suffix}", dpi=130)
+            figure.savefig(out_dir / f"{stem}.{suffix}", dpi=DPI)
         plt.close(figure)
-        table.to_csv(out_dir / f"{stem}.csv", index=False)
+        table.to_csv(out_dir / f"{stem}.csv", index=False, float_format="%.5g")
         others = ", ".join(f"{k} = {v:.3g}" for k, v in fixed.items())
         made.append((out_dir / f"{stem}.png", (
-            f"Level {level:g}: every point of the map on each pair of axes, coloured by its "
-            f"sequential decision, over the model's probability that the success rate is at "
-            f"least {level:g} on the slice ({others} for the axes not shown); the black line "
-            "is the estimated boundary on that slice.")))  # fmt: skip
+            f"Level {level:g}: on each pair of axes, the model's probability that the success "
+            f"rate is at least {level:g} on the slice through {others} (for the axes not "
+            "shown), the estimated boundary on that slice (black line), and the points near the "
+            "slice coloured by their sequential decision (area: seeds).")))  # fmt: skip
+        if len(adaptive.axes) > 2:
+            figure, _ = region_figure(ds, level, where, projection=True)
+            stem = f"region_{level:g}_projections"
+            for suffix in {fmt, "png"}:
+                figure.savefig(out_dir / f"{stem}.{suffix}", dpi=DPI)
+            plt.close(figure)
+            made.append((out_dir / f"{stem}.png", (
+                f"Level {level:g}: every point of the map projected on each pair of axes, "
+                "coloured by its sequential decision (its values: RESULTS/points.csv).")))  # fmt: skip
     figure, table = seeds_figure(ds, levels)
     stem = out_dir / "seeds_by_distance"
     for suffix in {fmt, "png"}:
-        figure.savefig(stem.with_suffix(f".{suffix}"), dpi=130)
+        figure.savefig(stem.with_suffix(f".{suffix}"), dpi=DPI)
     plt.close(figure)
     table.to_csv(stem.with_suffix(".csv"), index=False)
     made.append(

@@ -143,11 +143,13 @@ def headline(ds: xr.Dataset, confidence: float = 0.95) -> pd.DataFrame:
     n = int(valid_mask(ds).sum())
     k = int(ok.sum())
     low, high = clopper_pearson(k, n, confidence)
+    adaptive = "adaptive" in ds.attrs
     return pd.DataFrame([{
         "trajectories": n,
-        "grid points": int(np.prod([ds.sizes[d] for d in grid_dims(ds)])) if grid_dims(ds) else 1,
+        "points" if adaptive else "grid points":
+            int(np.prod([ds.sizes[d] for d in grid_dims(ds)])) if grid_dims(ds) else 1,
         "seeds per point": int(ds.sizes["seed"]) if "valid" not in ds else
-        f"{int(ds['n'].min())}-{int(ds['n'].max())} (refined)",
+        f"{int(ds['n'].min())}-{int(ds['n'].max())} ({'adaptive' if adaptive else 'refined'})",
         "success rate": k / n,
         f"{confidence:.0%} interval": f"[{float(low):.3f}, {float(high):.3f}]",
         "diverged": float(ds["diverged"].sum()) / n,

@@ -144,6 +144,38 @@ def test_an_interrupted_map_resumes_to_the_same_result(study_file, map_folder, t
     assert_same_dataset(quadjax.open_results(out), quadjax.open_results(map_folder))
 
 
+@pytest.mark.slow
+def test_two_processes_run_the_rounds_together(study_file, map_folder, tmp_path):
+    """Each round's chunks are split over the processes (jax.distributed); process 0 plans."""
+    import os
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        port = sock.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = tmp_path / "out"
+    common = ["sweep", study_file, "--out", out, "--chunk-size", CHUNK,
+              "--coordinator", f"localhost:{port}", "--num-processes", 2]  # fmt: skip
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "quadjax", *map(str, common), "--process-id",
+                          str(i)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)  # fmt: skip
+        for i in range(2)
+    ]
+    outputs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outputs
+    ds, alone = quadjax.open_results(out), quadjax.open_results(map_folder)
+    assert '"process_count": 2' in ds.attrs["devices"]
+    assert len(list((out / "parts").glob("adaptive-0000-0001.npz"))) == 1  # process 1's chunk
+    for name in alone.data_vars:
+        x, y = ds[name].values, alone[name].values
+        if np.issubdtype(x.dtype, np.floating):
+            np.testing.assert_allclose(x, y, rtol=1e-11, equal_nan=True, err_msg=name)
+        else:
+            assert np.array_equal(x, y), name
+
+
 def test_region_predicts_labels_anywhere_in_the_box(map_folder):
     ds = quadjax.open_results(map_folder)
     estimate = quadjax.region(map_folder, level=0.5)
@@ -274,6 +306,32 @@ def test_the_planner_is_deterministic_and_stops_when_nothing_is_uncertain(tmp_pa
     assert len(plans) == len(plans_again)
     assert all(np.array_equal(a.new_unit, b.new_unit) and np.array_equal(a.point, b.point)
                for a, b in zip(plans, plans_again))  # fmt: skip
+
+
+def test_the_rate_model_recovers_a_known_success_probability():
+    """On a 12 x 12 grid of 200 Bernoulli draws each of p(x) = logistic(8 (x0 + x1 - 1)), the
+    model's rate is within 0.04 of p everywhere, and P(p >= h) is on the right side of 1/2
+    wherever p is 0.1 away from h."""
+    from quadjax.analysis.region import RateModel, logit_observations
+
+    k, var = logit_observations(np.array([3]), np.array([10]))
+    assert np.isclose(k[0], np.log(3.5 / 7.5)) and np.isclose(var[0], 1 / (11 * 3.5 / 11 * 7.5 / 11))
+
+    def truth(unit):
+        return 1 / (1 + np.exp(-8 * (unit[:, 0] + unit[:, 1] - 1)))
+
+    rng = np.random.default_rng(3)
+    side = (np.arange(12) + 0.5) / 12
+    unit = np.stack(np.meshgrid(side, side), -1).reshape(-1, 2)
+    n = np.full(len(unit), 200)
+    model = RateModel(unit, rng.binomial(n, truth(unit)), n)
+    probe = rng.random((500, 2))
+    mean, _ = model.latent(probe)
+    assert np.abs(1 / (1 + np.exp(-mean)) - truth(probe)).max() < 0.04
+    for level in (0.5, 0.9):
+        clear = np.abs(truth(probe) - level) > 0.1
+        above = model.probability(probe[clear], level) > 0.5
+        assert np.array_equal(above, truth(probe[clear]) >= level)
 
 
 # -- bad input --------------------------------------------------------------------------------
