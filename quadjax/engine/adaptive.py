@@ -324,7 +324,7 @@ class AdaptiveRun:
         )
         self.rounds: list[dict] = []  # each round's (point, seed, outcomes)
         self.reason = ""
-        self.model_theta = None
+        self.recomputed_chunks = 0  # round chunks this call computed (missing or damaged)
 
     def add_points(self, new_unit: np.ndarray, round_index: int) -> None:
         if len(new_unit) == 0:
@@ -378,6 +378,7 @@ class AdaptiveRun:
                 _save(path, {"point": plan.point[sl], "seed": plan.seed[sl],
                              **{name: part[name] for name in self.names}})  # fmt: skip
                 computed += len(plan.point[sl])
+                self.recomputed_chunks += 1
             _sync(f"quadjax-adaptive-round-{round_index}")
             parts = [_load(chunk_path(self.out, round_index, c), names) for c in range(n_chunks)]
             if any(part is None for part in parts):

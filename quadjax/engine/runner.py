@@ -146,7 +146,15 @@ def run_sweep(
             runner = runner or TrajectoryEvaluator(study, devices, chunk_size, spmd)
             base = base_outcomes(study, out, n_chunks, names)
             adaptive = AdaptiveRun(study, out, runner, names, base)
+            before = computed
             computed += adaptive.run(on_round=on_chunk, log=log if process_index == 0 else None)
+            if repaired is not None:
+                repaired.append(
+                    f"adaptive rounds: {adaptive.recomputed_chunks} chunks damaged or missing, "
+                    f"recomputed now ({computed - before} trajectories)"
+                    if adaptive.recomputed_chunks
+                    else "adaptive rounds: all sound"
+                )
             seconds = time.perf_counter() - start_time
             store.add_wall_time(out, process_index, seconds)
             wall += seconds
