@@ -60,6 +60,8 @@ from .files import (
 from .scenario import Scenario, static_keys, valid_scenario_keys
 
 INITIAL_ERROR_AXIS = "initial_error.magnitude"
+INITIAL_STATE_AXIS = "initial_state.magnitude"
+DRAWN_AXES = (INITIAL_ERROR_AXIS, INITIAL_STATE_AXIS)  # axes of a draw's size, not scenario keys
 VARIANT_DIMENSION = "variant"
 POINT_DIMENSION = "point"  # the one dimension of an adaptive study: its points
 # What an adaptive study cannot have beside its box (its points are not a grid)
@@ -83,6 +85,17 @@ class MagnitudeRange(_Strict):
 
 class InitialError(_Strict):
     """Random initial estimate error X_hat0 = X0 + magnitude * (weights * d), d uniform on the sphere."""
+
+    magnitude: Annotated[float, Field(ge=0)] | MagnitudeRange = 0.0
+    weights: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=12, max_length=12)] = [
+        1.0
+    ] * 12
+
+
+class InitialState(_Strict):
+    """Random initial plant state X0 = X0 + magnitude * (weights * d), d uniform on the sphere of
+    the 12 states (x, y, z, their rates, phi, theta, psi, their rates); the scenario's initial
+    estimate moves with it, and ``initial_error`` draws the estimate about the offset state."""
 
     magnitude: Annotated[float, Field(ge=0)] | MagnitudeRange = 0.0
     weights: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=12, max_length=12)] = [
@@ -155,6 +168,7 @@ class StudyConfig(_Strict):
     n_seeds: Annotated[int, Field(ge=1)] = 1
     seed: Annotated[int, Field(ge=0)] = 0
     initial_error: InitialError | None = None
+    initial_state: InitialState | None = None  # the plant's initial state drawn per seed
     metrics: list[str] | None = None  # kept metrics (default: all)
     keep_trajectories: Annotated[int, Field(ge=0)] = 0  # full trajectories of the first seeds
     refine: Refine | None = None  # adaptive seeds for undecided cells
@@ -188,6 +202,10 @@ class StudyConfig(_Strict):
             self.initial_error is None
         ):
             self.initial_error = InitialError()
+        if (INITIAL_STATE_AXIS in self.axes or INITIAL_STATE_AXIS in box) and (
+            self.initial_state is None
+        ):
+            self.initial_state = InitialState()
         return self
 
 
@@ -212,7 +230,9 @@ class Study:
     base: dict  # the scenario mapping (base file + inline keys), before axes
     dimensions: list[Dimension]
     scenarios: list[Scenario]  # one per grid point, in C order of the dimensions
-    error_bounds: np.ndarray  # (n_points, 2): initial-error magnitude drawn in [lo, hi]
+    # (n_points, 2): initial-error magnitude drawn in [lo, hi]; with ``initial_state``
+    # (n_points, 4): then the plant offset's magnitude range
+    error_bounds: np.ndarray
     variants: list[dict] = None  # each variant's scenario overrides ([{}] without variants)
     labels: list[str] = None  # each variant's label (["base"] without variants)
     # the numeric keys (NUMERIC_KEYS) each variant's file or --set fixes: not piloted
@@ -372,7 +392,7 @@ _SCENARIO_KEYS = set(valid_scenario_keys())
 
 
 def _check_axis_key(key: str, where: str, source: str) -> None:
-    if key == INITIAL_ERROR_AXIS:
+    if key in DRAWN_AXES:
         return
     if key.startswith("metrics.") and key.split(".", 1)[1] in declared_settings(SuccessCriterion):
         raise ConfigError(
@@ -387,7 +407,7 @@ def _check_axis_key(key: str, where: str, source: str) -> None:
     if key not in _SCENARIO_KEYS or "." not in key:
         import difflib
 
-        close = difflib.get_close_matches(key, sorted(_SCENARIO_KEYS | {INITIAL_ERROR_AXIS}), n=1)
+        close = difflib.get_close_matches(key, sorted(_SCENARIO_KEYS | set(DRAWN_AXES)), n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
         raise ConfigError(f"{source}: {where}.{key}: not a scenario key{hint}")
 
@@ -445,7 +465,7 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
     if variants:
         dimensions.insert(0, Dimension(VARIANT_DIMENSION, {VARIANT_DIMENSION: np.asarray(labels)}))
     scenarios, bounds = [], []
-    default_bounds = _magnitude_bounds(config.initial_error)
+    default_bounds = draw_bounds(config)
     for index in itertools.product(*(range(d.size) for d in dimensions)):
         data, point_bounds, variant = base, default_bounds, None
         for dim, i in zip(dimensions, index):
@@ -455,8 +475,8 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
                     data = set_dotted(data, key, value)
                 continue
             for key, values in dim.values.items():
-                if key == INITIAL_ERROR_AXIS:
-                    point_bounds = (float(values[i]), float(values[i]))
+                if key in DRAWN_AXES:
+                    point_bounds = with_drawn_axis(point_bounds, key, float(values[i]))
                 else:
                     data = set_dotted(data, key, float(values[i]))
         try:
@@ -540,7 +560,7 @@ def _variants(config: StudyConfig, axis_keys: set[str], source: str):
                 raise ConfigError(
                     f"{where}.{key}: kept trajectories need one sample grid for all variants"
                 )
-            if key == INITIAL_ERROR_AXIS or key not in _SCENARIO_KEYS:
+            if key in DRAWN_AXES or key not in _SCENARIO_KEYS:
                 import difflib
 
                 close = difflib.get_close_matches(key, sorted(_SCENARIO_KEYS), n=1)
@@ -619,6 +639,21 @@ def apply_study_overrides(raw: dict, overrides: list[str], source: str) -> dict:
                                 nested_fields={"adaptive"})  # fmt: skip
 
 
+def draw_bounds(config: StudyConfig) -> tuple[float, ...]:
+    """A grid point's default draw ranges: the initial error's, then with ``initial_state``
+    the plant offset's (the columns of :attr:`Study.error_bounds`)."""
+    bounds = _magnitude_bounds(config.initial_error)
+    if config.initial_state is not None:
+        bounds = bounds + _magnitude_bounds(config.initial_state)
+    return bounds
+
+
+def with_drawn_axis(bounds: tuple[float, ...], key: str, value: float) -> tuple[float, ...]:
+    """``bounds`` with the range of the draw an axis ``key`` sets fixed at ``value``."""
+    column = 2 * DRAWN_AXES.index(key)
+    return bounds[:column] + (value, value) + bounds[column + 2 :]
+
+
 def _magnitude_bounds(initial_error: InitialError | None) -> tuple[float, float]:
     if initial_error is None:
         return (np.nan, np.nan)
@@ -676,7 +711,7 @@ def _check_adaptive(config: StudyConfig, raw: Mapping, base: dict, source: str) 
     for corner in itertools.product(*(adaptive.axes[k].bounds for k in keys)):
         data = base
         for key, value in zip(keys, corner):
-            if key != INITIAL_ERROR_AXIS:
+            if key not in DRAWN_AXES:
                 data = set_dotted(data, key, float(value))
         try:
             validate_mapping(data, source, Scenario)

@@ -49,7 +49,7 @@ from ..analysis.success import CRITERION_INPUTS, NOISE_VARIABLE
 from ..config.adaptive import space_filling, to_values
 from ..config.files import set_dotted, validate_mapping
 from ..config.scenario import Scenario
-from ..config.study import INITIAL_ERROR_AXIS, POINT_DIMENSION, Study
+from ..config.study import DRAWN_AXES, POINT_DIMENSION, Study, with_drawn_axis
 from . import store
 
 
@@ -89,17 +89,18 @@ def point_scenarios(study: Study, unit: np.ndarray) -> tuple[list[Scenario], np.
     """The scenarios of points of the box (unit coordinates) and their initial-error bounds."""
     values = to_values(study.adaptive, unit)
     scenarios, bounds = [], []
-    default = tuple(study.error_bounds[0]) if len(study.error_bounds) else (np.nan, np.nan)
+    from ..config.study import draw_bounds
+
     for i in range(len(unit)):
-        data, point_bounds = study.base, default
+        data, point_bounds = study.base, draw_bounds(study.config)
         for key, column in values.items():
-            if key == INITIAL_ERROR_AXIS:
-                point_bounds = (float(column[i]), float(column[i]))
+            if key in DRAWN_AXES:
+                point_bounds = with_drawn_axis(point_bounds, key, float(column[i]))
             else:
                 data = set_dotted(data, key, float(column[i]))
         scenarios.append(validate_mapping(data, study.source, Scenario))
         bounds.append(point_bounds)
-    return scenarios, np.asarray(bounds, float).reshape(-1, 2)
+    return scenarios, np.asarray(bounds, float).reshape(len(unit), -1)
 
 
 def stack_params(rows: list):

@@ -108,10 +108,12 @@ def exported_kernel(study: Study, example_args: tuple, variant: int = 0) -> Call
     ``program(*jax.tree.leaves(args))`` computes ``kernel(*args)``."""
     config = study.config
     weights = config.initial_error.weights if config.initial_error is not None else None
+    state_weights = config.initial_state.weights if config.initial_state is not None else None
     identity = (
         study.variant_spec(variant),
         outcome_names(study),
         weights,
+        *([state_weights] if state_weights is not None else []),  # older kept kernels stay valid
         config.seed,
         sub_batch_size(),
     )
