@@ -75,9 +75,12 @@ def boundary_distance(region, ds, adaptive, pool: int = 8192, seed: int = 0) -> 
 
 
 def _plain_ticks(axes) -> None:
-    from matplotlib.ticker import NullFormatter, ScalarFormatter
+    """Plain numbers at 1, 2 and 5 times the powers of ten on a log axis (not 2×10⁰)."""
+    from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
 
     for axis in (axes.xaxis, axes.yaxis):
+        if axis.get_scale() == "log":
+            axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
         axis.set_major_formatter(ScalarFormatter())
         axis.set_minor_formatter(NullFormatter())
 
@@ -97,7 +100,7 @@ def region_figure(ds, level: float, where=None, projection: bool = False):
     fixed = slice_values(ds, adaptive, where)
     pairs = list(itertools.combinations(range(len(keys)), 2))
     side = len(keys) - 1
-    figure, grid = plt.subplots(side, side, figsize=(3.6 * side + 0.8, 3.3 * side + 0.9),
+    figure, grid = plt.subplots(side, side, figsize=(max(3.6 * side + 0.8, 5.6), 3.3 * side + 0.9),
                                 squeeze=False, constrained_layout=True)  # fmt: skip
     labels = ds[f"label_{level:g}"].values
     n = ds["n"].values
@@ -151,13 +154,15 @@ def region_figure(ds, level: float, where=None, projection: bool = False):
                 "slice: " + ", ".join(f"{k.split('.')[-1]}={fixed[k]:.3g}" for k in others)
                 + f" ({int(shown.sum())} points within {SLICE_WIDTH:g})", fontsize=8)  # fmt: skip
     handles, names = grid[side - 1, 0].get_legend_handles_labels()
-    figure.legend(handles, names, loc="outside lower center", ncols=3, fontsize=8,
+    legend = figure.legend(handles, names, loc="outside lower center", ncols=3, fontsize=8,
                   title="points (area: seeds)")  # fmt: skip
+    for handle in legend.legend_handles:  # one size in the legend, whatever a panel holds
+        handle.set_sizes([30.0])
     if image is not None:
         figure.colorbar(image, ax=grid, shrink=0.6, label=f"P(success probability >= {level:g})")
     info = json.loads(ds.attrs["adaptive"])
-    kind = "every point projected" if projection else "slices"
-    figure.suptitle(f"adaptive map at level {level:g} ({kind}): {info['points']} points, "
+    kind = " (every point projected)" if projection else " (slices)" if side > 1 else ""
+    figure.suptitle(f"adaptive map at level {level:g}{kind}: {info['points']} points, "
                     f"{info['spent']} trajectories", fontsize=10)  # fmt: skip
     return figure, pd.DataFrame(rows)
 
