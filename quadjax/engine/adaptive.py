@@ -38,7 +38,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -412,6 +411,7 @@ def assemble_map(run: AdaptiveRun, base: dict, attrs: dict) -> Path:
     from ..analysis.datasets import outcome_variable
     from ..analysis.region import RateModel
     from ..analysis.sequential import doubling_looks, look_confidence
+    from .assemble import FILL, write_results_store
 
     study, state, out = run.study, run.state, run.out
     adaptive, n_seeds = study.adaptive, study.config.n_seeds
@@ -421,7 +421,7 @@ def assemble_map(run: AdaptiveRun, base: dict, attrs: dict) -> Path:
     variables = {}
     for name in run.names:
         values = np.asarray(base[name])
-        fill = {"diverged": False, "divergence_reason": -1}.get(name, np.nan)
+        fill = FILL.get(name, np.nan)
         full = np.full((state.size, width), fill, dtype=values.dtype)
         full[: study.n_points, :n_seeds] = values.reshape(study.n_points, n_seeds)
         for r in run.rounds:
@@ -466,11 +466,7 @@ def assemble_map(run: AdaptiveRun, base: dict, attrs: dict) -> Path:
         "length_scales": model.length_scales.tolist(),
     }
     ds = xr.Dataset(variables, coords=coords, attrs={**attrs, "adaptive": json.dumps(info)})
-    path = out / "results.zarr"
-    tmp = out / f".results.zarr.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    ds.to_zarr(tmp, mode="w", zarr_format=2, consolidated=True)
-    store.replace_directory(tmp, path)
+    path = write_results_store(ds, out)
     points_table(ds, adaptive).to_csv(out / ".points.csv.tmp", index=False)
     os.replace(out / ".points.csv.tmp", out / "points.csv")
     return path

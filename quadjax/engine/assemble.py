@@ -147,16 +147,22 @@ def assemble(study: Study, out: Path, n_chunks: int, chunk_size: int) -> Path:
         coords={"seed": ("seed", np.arange(n_seeds_stored)), **grid_coords(study)},
         attrs=results_attrs(study, out, chunk_size),
     )
-    path = out / "results.zarr"
-    tmp = out / f".results.zarr.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    ds.to_zarr(tmp, mode="w", zarr_format=2, consolidated=True)
-    store.replace_directory(tmp, path)
+    path = write_results_store(ds, out)
     summary_table(ds, study).to_csv(out / ".summary.csv.tmp", index=False)
     os.replace(out / ".summary.csv.tmp", out / "summary.csv")
     if study.config.keep_trajectories and not (out / "trajectories.nc").exists():
         kept_trajectories(study).to_netcdf(out / ".trajectories.nc.tmp")
         os.replace(out / ".trajectories.nc.tmp", out / "trajectories.nc")
+    return path
+
+
+def write_results_store(ds: xr.Dataset, out: Path) -> Path:
+    """``ds`` written to ``OUT/results.zarr`` atomically (a temporary store swapped into place)."""
+    path = out / "results.zarr"
+    tmp = out / f".results.zarr.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    ds.to_zarr(tmp, mode="w", zarr_format=2, consolidated=True)
+    store.replace_directory(tmp, path)
     return path
 
 
