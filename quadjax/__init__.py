@@ -45,6 +45,7 @@ _EXPORTS = {
     "success": "analysis.success",
     "sweep": "api",
     "tune": "api",
+    "twin_success": "analysis.success",
 }
 __all__ = sorted(_EXPORTS)
 

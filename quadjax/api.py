@@ -104,7 +104,7 @@ def write_run(
     metrics = metrics_dict(ds)
     metrics["success"] = bool(success(ds))
     metrics = dict(sorted(metrics.items()))
-    doc = {"metrics": metrics, "units": metric_units()}
+    doc = {"metrics": metrics, "units": {k: v for k, v in metric_units().items() if k in metrics}}
     (out_dir / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
     (out_dir / "config.yaml").write_text(scenario.to_yaml())
     figures = plot_paper_figures(ds, out_dir, title=title)

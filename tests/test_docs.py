@@ -8,6 +8,7 @@ import pytest
 import typer
 import yaml
 
+from quadjax.analysis.datasets import metric_reference
 from quadjax.config.scenario import key_reference
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -24,11 +25,16 @@ OTHER_TEST_PATH = re.compile(r"(?<![\w/.-])tests/[\w/.-]+?\.py\b")
 LINK = re.compile(r"\]\(([^)\s]*)\)")
 
 
-def test_key_reference_is_generated_from_the_schema():
+def test_key_and_metric_references_are_generated_from_the_declarations():
     page = (ROOT / "docs" / "keys.md").read_text()
-    table = page[page.index("| key | default | meaning |") :]
+    table = page[page.index("| key | default | meaning |") : page.index("\n## Metrics")]
     assert table == key_reference(), (
         "docs/keys.md is stale: regenerate its table with quadjax.config.scenario.key_reference()"
+    )
+    metrics = page[page.index("| metric | unit | meaning |") :]
+    assert metrics == metric_reference(), (
+        "docs/keys.md is stale: regenerate its metric table with "
+        "quadjax.analysis.datasets.metric_reference()"
     )
 
 

@@ -25,7 +25,14 @@ import xarray as xr
 
 from ..model.plant import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, rotor_speeds_from_inputs
 from ..simulation.divergence import DIVERGENCE_CHECKS, DIVERGENCE_REASONS
-from ..simulation.metrics import METRIC_UNITS, SURVIVAL_METRICS
+from ..simulation.metrics import (
+    METRIC_UNITS,
+    METRICS,
+    PAIR_METRICS,
+    SURVIVAL_METRICS,
+    TWIN_PREFIX,
+    twin_variables,
+)
 from .success import NOISE_VARIABLE
 
 SURFACE_NAMES = ("x", "y", "z", "psi")
@@ -39,7 +46,10 @@ TRAJECTORY_VARIABLES = {
     "reference": ("output", "reference"),
     "rotor_speed": ("rotor", "rotor speeds of the delivered inputs (rad/s)"),
 }
-OPTIONAL_VARIABLES = {"gust": ("axis", "Dryden gust velocity (m/s)")}  # when recorded
+OPTIONAL_VARIABLES = {  # when recorded
+    "gust": ("axis", "Dryden gust velocity (m/s)"),
+    "X_twin": ("state", "true state of the state-feedback twin"),
+}
 TRAJECTORY_COORDS = {
     "state": list(STATE_NAMES),
     "input": list(INPUT_NAMES),
@@ -59,6 +69,16 @@ def version() -> str:
 
 def variable_attrs(name: str) -> dict:
     """Units and flag meanings of an outcome variable (CF conventions)."""
+    if name.startswith(TWIN_PREFIX):
+        attrs = variable_attrs(name.removeprefix(TWIN_PREFIX))
+        long_name = attrs.get("long_name")
+        return {
+            **attrs,
+            "long_name": "state-feedback twin" + (f": {long_name}" if long_name else ""),
+        }
+    pair = {m.name: m for m in PAIR_METRICS}
+    if name in pair:
+        return {"units": pair[name].unit, "long_name": pair[name].doc + " (NaN: either diverged)"}
     if name == "divergence_reason":
         return {
             "flag_values": list(range(len(DIVERGENCE_REASONS))),
@@ -80,9 +100,9 @@ def variable_attrs(name: str) -> dict:
 def outcome_variable(name: str, values, dims) -> tuple:
     """``(dims, values, attrs)`` of an outcome, with flags stored as bool / int8."""
     values = np.asarray(values)
-    if name == "divergence_reason":
+    if name.removeprefix(TWIN_PREFIX) == "divergence_reason":
         values = values.astype(np.int8)
-    elif name == "diverged":
+    elif name.removeprefix(TWIN_PREFIX) == "diverged":
         values = values.astype(bool)
     return (tuple(dims), values, variable_attrs(name))
 
@@ -159,12 +179,12 @@ def metrics_dict(dataset: xr.Dataset) -> dict:
     """A run's metrics as plain JSON-ready values (NaN -> None, reason code -> name)."""
     out = {}
     for name in sorted(dataset.data_vars):
-        if name in TRAJECTORY_VARIABLES or name == NOISE_VARIABLE:
+        if name in TRAJECTORY_VARIABLES or name in OPTIONAL_VARIABLES or name == NOISE_VARIABLE:
             continue
         value = dataset[name].values.item()
-        if name == "divergence_reason":
+        if name.removeprefix(TWIN_PREFIX) == "divergence_reason":
             value = DIVERGENCE_REASONS[int(value)]
-        elif name == "diverged":
+        elif name.removeprefix(TWIN_PREFIX) == "diverged":
             value = bool(value)
         elif isinstance(value, float) and not np.isfinite(value):
             value = None
@@ -173,4 +193,33 @@ def metrics_dict(dataset: xr.Dataset) -> dict:
 
 
 def metric_units() -> dict:
-    return {**METRIC_UNITS, **SURVIVAL_METRICS}
+    """The unit of every stored metric, the state-feedback twin's included."""
+    return {**METRIC_UNITS, **SURVIVAL_METRICS, **twin_variables()}
+
+
+def metric_reference() -> str:
+    """Every variable a run or sweep stores per trajectory, with its unit and meaning, as a
+    Markdown table (docs/keys.md)."""
+    rows = [(m.name, m.unit, m.doc + ("" if m.finite else " (NaN: diverged)"))
+            for m in METRICS if m.stored]  # fmt: skip
+    rows.append(("survival_time", "s", "time of divergence, t_final when none"))
+    rows += [(f"{m.name}_survived", m.unit, f"{m.doc}, up to the divergence")
+             for m in METRICS if m.swept_survived]  # fmt: skip
+    rows += [
+        ("diverged", "", variable_attrs("diverged")["long_name"]),
+        ("divergence_reason", "", "index of the first divergence check that failed: "
+         + ", ".join(DIVERGENCE_REASONS)),
+        ("divergence_time", "s", variable_attrs("divergence_time")["long_name"]),
+    ]  # fmt: skip
+    twin = {name for name in twin_variables() if name.startswith(TWIN_PREFIX)}
+    pair = {m.name: m for m in PAIR_METRICS}
+    for name, unit in twin_variables().items():
+        if name in twin:
+            rows.append((name, unit, f"the state-feedback twin's {name.removeprefix(TWIN_PREFIX)}"))
+        else:
+            rows.append((name, unit, pair[name].doc + " (NaN: either diverged)"))
+    lines = ["| metric | unit | meaning |", "|---|---|---|"]
+    for name, unit, meaning in rows:
+        meaning = meaning.replace("|", "\\|")
+        lines.append(f"| `{name}` | {unit or '—'} | {meaning} |")
+    return "\n".join(lines) + "\n"

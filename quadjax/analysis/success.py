@@ -93,8 +93,11 @@ class SuccessCriterion:
     def from_json(cls, text: str) -> SuccessCriterion:
         return cls(**json.loads(text))
 
-    def evaluate(self, values, noise_std):
-        """Success of each trajectory from its metric values (arrays or DataArrays)."""
+    def evaluate(self, values, noise_std, estimation: bool = True):
+        """Success of each trajectory from its metric values (arrays or DataArrays); without
+        ``estimation`` the estimation term does not apply (a state-feedback twin)."""
+        if not estimation:
+            values = {**values, "estimation_rms_position": 0.0 * values["position_rms_window"]}
         return (
             ~values["diverged"].astype(bool)
             & (
@@ -162,6 +165,35 @@ def success(
     criterion = (criterion or criterion_of(dataset)).replace(**thresholds)
     result = criterion.evaluate(dataset, dataset[NOISE_VARIABLE]) & valid_mask(dataset)
     result.name = "success"
+    result.attrs = {"criterion": criterion.to_json()}
+    return result
+
+
+def twin_success(
+    dataset: xr.Dataset, criterion: SuccessCriterion | None = None, **thresholds
+) -> xr.DataArray:
+    """The success of each trajectory's state-feedback twin, as :func:`success` evaluates a
+    trajectory's but for the estimation term, which does not apply to it.
+
+    ``dataset`` must come from a study or run with ``controller.state_feedback_twin: true``
+    (its ``twin_*`` variables). With :func:`success`, the share of the state-feedback region
+    that output feedback recovers is ``(success & twin_success).sum() / twin_success.sum()``.
+    """
+    from ..config.files import ResultsError
+    from ..simulation.metrics import TWIN_PREFIX
+
+    names = [TWIN_PREFIX + name for name in CRITERION_INPUTS if name != "estimation_rms_position"]
+    missing = [name for name in (*names, NOISE_VARIABLE) if name not in dataset]
+    if missing:
+        raise ResultsError(
+            f"the dataset lacks {', '.join(missing)}: run it with "
+            "controller.state_feedback_twin: true"
+        )
+    criterion = (criterion or criterion_of(dataset)).replace(**thresholds)
+    values = {name.removeprefix(TWIN_PREFIX): dataset[name] for name in names}
+    result = criterion.evaluate(values, dataset[NOISE_VARIABLE], estimation=False)
+    result = result & valid_mask(dataset)
+    result.name = "twin_success"
     result.attrs = {"criterion": criterion.to_json()}
     return result
 

@@ -162,6 +162,15 @@ class _ControllerRules(_Section):
             )
         return self
 
+    @model_validator(mode="after")
+    def _twin_of_output_feedback(self):
+        if self.state_feedback_twin and self.feedback != "output":
+            raise InvalidKey(
+                "state_feedback_twin",
+                "the state-feedback twin runs beside output feedback: needs feedback: output",
+            )
+        return self
+
     def surface_coefficients(self) -> tuple[list[float], float]:
         """(lambda1, lambda2, lambda3) and lambda4, from the lambdas if given, else the poles."""
         if self.lambda_xi is not None:

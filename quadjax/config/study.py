@@ -63,6 +63,7 @@ INITIAL_ERROR_AXIS = "initial_error.magnitude"
 INITIAL_STATE_AXIS = "initial_state.magnitude"
 DRAWN_AXES = (INITIAL_ERROR_AXIS, INITIAL_STATE_AXIS)  # axes of a draw's size, not scenario keys
 VARIANT_DIMENSION = "variant"
+TWIN_KEY = "controller.state_feedback_twin"  # study-wide: every variant stores the same variables
 POINT_DIMENSION = "point"  # the one dimension of an adaptive study: its points
 # What an adaptive study cannot have beside its box (its points are not a grid)
 NOT_WITH_ADAPTIVE = ("axes", "link", "design", "refine", "variants", "keep_trajectories")
@@ -335,6 +336,11 @@ class Study:
         return self.n_points * self.config.n_seeds
 
     @property
+    def has_twin(self) -> bool:
+        """Whether each trajectory runs beside its state-feedback twin (a study-wide key)."""
+        return self.variant_scenario(0).spec().state_feedback_twin
+
+    @property
     def metric_names(self) -> list[str]:
         return list(self.config.metrics or METRIC_UNITS)
 
@@ -559,6 +565,10 @@ def _variants(config: StudyConfig, axis_keys: set[str], source: str):
             if config.keep_trajectories and key in ("sim.t_final", "sensor.rate_hz"):
                 raise ConfigError(
                     f"{where}.{key}: kept trajectories need one sample grid for all variants"
+                )
+            if key == TWIN_KEY:
+                raise ConfigError(
+                    f"{where}.{key}: the state-feedback twin is study-wide: set it in scenario"
                 )
             if key in DRAWN_AXES or key not in _SCENARIO_KEYS:
                 import difflib

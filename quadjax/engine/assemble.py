@@ -89,7 +89,12 @@ def base_outcomes(study: Study, out: Path, n_chunks: int, names) -> dict[str, np
     }
 
 
-FILL = {"diverged": False, "divergence_reason": -1}  # for seeds a cell does not have
+FILL = {
+    "diverged": False,
+    "divergence_reason": -1,
+    "twin_diverged": False,
+    "twin_divergence_reason": -1,
+}  # for seeds a cell does not have
 
 
 def with_refinement(study: Study, out: Path, names, base: dict):

@@ -16,7 +16,7 @@ from ..analysis.success import CRITERION_INPUTS
 from ..config.study import Study
 from ..simulation.adjoint import floats_as
 from ..simulation.loop import SimulationResult, simulate_batch
-from ..simulation.metrics import SURVIVAL_METRICS
+from ..simulation.metrics import SURVIVAL_METRICS, twin_variables
 from ..simulation.spec import ClosedLoopParams
 from .batching import in_sub_batches
 from .randomness import trajectory_setup
@@ -26,9 +26,11 @@ FLAG_VARIABLES = ("diverged", "divergence_reason", "divergence_time")
 
 def outcome_names(study: Study) -> list[str]:
     """What the kernel returns per trajectory: the study's metrics, what the success criterion
-    needs, the survival metrics (finite for diverged runs) and the divergence flags."""
+    needs, the survival metrics (finite for diverged runs), the divergence flags, and with the
+    state-feedback twin its variables (:func:`~quadjax.simulation.metrics.twin_variables`)."""
     names = list(study.metric_names)
-    for name in (*CRITERION_INPUTS, *SURVIVAL_METRICS, *FLAG_VARIABLES):
+    twin = twin_variables() if study.has_twin else {}
+    for name in (*CRITERION_INPUTS, *SURVIVAL_METRICS, *FLAG_VARIABLES, *twin):
         if name not in names:
             names.append(name)
     return names

@@ -79,14 +79,20 @@ class KeepStageInputs(AbstractAdjoint):
     """Keep every stage's input in ``dtype`` (None: the solve's) and transpose the stages from
     them (:func:`period_keeping_stage_inputs`).
 
-    It applies where the steps are fixed, the tableau a chain and no trajectory is kept
-    (:meth:`applies`); elsewhere the loop runs as with ``RecomputePeriods(stage_loop=True)``.
+    It applies where the steps are fixed, the tableau a chain, no trajectory is kept and no
+    state-feedback twin runs beside the loop (:meth:`applies`); elsewhere the loop runs as with
+    ``RecomputePeriods(stage_loop=True)``.
     """
 
     dtype: str | None = eqx.field(default=None, static=True)
 
     def applies(self, spec) -> bool:
-        return spec.rtol is None and spec.solver.tableau.chain and not spec.save_trajectory
+        return (
+            spec.rtol is None
+            and spec.solver.tableau.chain
+            and not spec.save_trajectory
+            and not spec.state_feedback_twin
+        )
 
     def period_step(self, parts, spec):
         if not self.applies(spec):

@@ -17,6 +17,8 @@ loop never names a design: it calls the instances the spec holds.
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import diffrax
 import equinox as eqx
 import jax
@@ -36,16 +38,22 @@ from .solvers import fixed_step_solve, stage_loop_solve
 from .spec import ClosedLoopParams, ClosedLoopState, FieldArgs, PeriodInputs, SimSpec
 
 
-def initial_state(params: ClosedLoopParams, spec: SimSpec) -> ClosedLoopState:
+def initial_state(
+    params: ClosedLoopParams, spec: SimSpec, with_observer: bool = True
+) -> ClosedLoopState:
     """$X(0)$, the observer's initial state for $\\hat X_0$ (for the paper's:
     $\\hat{\\mathcal Z}(0) = \\Phi(\\hat X_0)$, $P(0) = S_0^{-1} I$),
     $(u_1, \\dot u_1)(0) = (m g, 0)$ (the model's hover), the sliding law's own states for
     the tracking errors the controller sees at t = 0, and the rotor speeds of lagged actuators
-    (those the model's hover thrust commands)."""
+    (those the model's hover thrust commands). Without ``with_observer`` (a state-feedback
+    twin) the state carries no observer."""
     model = params.model
+    observer = (
+        spec.observer.initial_state(params.X_hat0, params.observer) if with_observer else None
+    )
     state = ClosedLoopState(
         X=params.X0,
-        observer=spec.observer.initial_state(params.X_hat0, params.observer),
+        observer=observer,
         thrust=jnp.stack([model.m * model.g, jnp.zeros_like(model.m)]),
         rotors=spec.actuators.initial_rotor_speeds(params.plant, model),
     )
@@ -99,7 +107,8 @@ def closed_loop_vector_field(t, state: ClosedLoopState, args: FieldArgs, spec: S
     (:mod:`quadjax.model.wind`; None where the aerodynamics feel no wind); the observer sees
     $Y(t) + n_k$ (or the held $Y(t_k) + n_k$ with ``sample_and_hold``). The observer and the
     controller use the commanded $u$; the vehicle receives what ``spec.actuators`` delivers of
-    it, and the aerodynamic force of ``spec.aerodynamics`` (in the gust).
+    it, and the aerodynamic force of ``spec.aerodynamics`` (in the gust). A state without an
+    observer (a state-feedback twin) integrates none.
     """
     params = args.params
     X = rows(state.X)
@@ -110,9 +119,9 @@ def closed_loop_vector_field(t, state: ClosedLoopState, args: FieldArgs, spec: S
     drag = spec.aerodynamics.drag_coefficient(plant)
     return ClosedLoopState(
         X=plant_vector_field(X, delivered, plant, params.disturbance, drag, args.gust),
-        observer=spec.observer.vector_field(
-            state.observer, out.u, y, params.observer, params.model
-        ),
+        observer=None
+        if state.observer is None
+        else spec.observer.vector_field(state.observer, out.u, y, params.observer, params.model),
         thrust=jnp.stack([rows(state.thrust)[1], out.u1_ddot]),
         controller=out.internal_dot,
         rotors=actuators.rotor_acceleration(out.u, state.rotors, plant, params.model),
@@ -192,8 +201,16 @@ def integrate_period(state, inputs: PeriodInputs, params, held_output, spec: Sim
 
 class SimulationResult(eqx.Module):
     metrics: dict[str, Array]  # metrics, survival metrics and divergence flags, per trajectory
-    final_state: ClosedLoopState  # state at t_final (the last good state if diverged)
+    # state at t_final (the last good state if diverged); Twins of the two with the twin
+    final_state: ClosedLoopState | Twins
     trajectory: dict[str, Array] | None  # per-sample records when spec.save_trajectory
+
+
+class Twins(NamedTuple):
+    """A value of the output-feedback loop and the same of its state-feedback twin."""
+
+    output: Any
+    twin: Any
 
 
 class LoopCarry(eqx.Module):
@@ -207,6 +224,14 @@ class LoopCarry(eqx.Module):
     metrics: metrics_lib.MetricAccumulator
 
 
+class TwinCarry(eqx.Module):
+    """The carry of a trajectory and its state-feedback twin, side by side."""
+
+    output: LoopCarry
+    twin: LoopCarry
+    recovery: Float[Array, "2"]  # metrics_lib.recovery_update's peaks
+
+
 def sample_step(carry: LoopCarry, t, noise_k, params: ClosedLoopParams, state0, spec: SimSpec):
     """At t_k for one trajectory: check, measure and record; return the state to integrate from."""
     state = carry.state
@@ -218,7 +243,10 @@ def sample_step(carry: LoopCarry, t, noise_k, params: ClosedLoopParams, state0, 
     # or inf enters the computation (nor its gradient).
     safe_state = jax.tree.map(lambda a, b: jnp.where(alive, a, b), state, state0)
     out, xi_ref, psi_ref = control(t, safe_state, params, spec)
-    X_hat = spec.observer.estimate(safe_state.observer)[0]
+    # a twin without an observer measures no estimation error
+    X_hat = (
+        safe_state.X if state.observer is None else spec.observer.estimate(safe_state.observer)[0]
+    )
     saturated = spec.actuators.saturated(out.u, params.plant, params.model)
     sample = metrics_lib.Sample(
         t=t, X=safe_state.X, X_hat=X_hat, u=out.u,
@@ -328,7 +356,10 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
     def batch_first(tree):
         return jax.tree.map(lambda leaf: jnp.moveaxis(leaf, -1, 0), tree)
 
+    twin = spec.twin_spec() if spec.state_feedback_twin else None
     state0 = lanes(lambda p: initial_state(p, spec))(params)
+    if twin is not None:
+        state0 = Twins(state0, lanes(lambda p: initial_state(p, twin, with_observer=False))(params))
 
     def initial_carry(state0_one):
         return LoopCarry(
@@ -340,25 +371,58 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
             metrics=metrics_lib.init(dtype),
         )
 
-    def at_sample(carry, t, noise_k, params, state0):
-        return lanes(lambda c, n, p, s0: sample_step(c, t, n, p, s0, spec))(
+    def at_sample(carry, t, noise_k, params, state0, member_spec):
+        return lanes(lambda c, n, p, s0: sample_step(c, t, n, p, s0, member_spec))(
             carry, noise_k, params, state0
         )
 
     def begin_period(carry, inputs: PeriodInputs, params, state0):
-        carry, safe_state, held_output, record = at_sample(
-            carry, inputs.k * period, inputs.noise, params, state0
-        )
+        t = inputs.k * period
+        if twin is None:
+            carry, safe_state, held_output, record = at_sample(
+                carry, t, inputs.noise, params, state0, spec
+            )
+        else:
+            output, safe, held, record = at_sample(
+                carry.output, t, inputs.noise, params, state0.output, spec
+            )
+            twin_carry, twin_safe, twin_held, twin_record = at_sample(
+                carry.twin, t, inputs.noise, params, state0.twin, twin
+            )
+            recovery = lanes(metrics_lib.recovery_update)(
+                carry.recovery, safe.X, twin_safe.X, output.alive & twin_carry.alive
+            )
+            carry = TwinCarry(output, twin_carry, recovery)
+            safe_state, held_output = Twins(safe, twin_safe), Twins(held, twin_held)
+            if spec.save_trajectory:
+                record["X_twin"] = twin_record["X"]
         if spec.save_trajectory and inputs.gust is not None:
             record["gust"] = inputs.gust
         return carry, safe_state, held_output, record
 
-    def end_period(carry, next_state, ok):
+    def end_one(carry, next_state, ok):
         state = jax.tree.map(lambda a, b: jnp.where(carry.alive, a, b), next_state, carry.state)
         return eqx.tree_at(lambda c: (c.state, c.solver_ok), carry, (state, ok))
 
+    def end_period(carry, next_state, ok):
+        if twin is None:
+            return end_one(carry, next_state, ok)
+        return TwinCarry(
+            end_one(carry.output, next_state.output, ok.output),
+            end_one(carry.twin, next_state.twin, ok.twin),
+            carry.recovery,
+        )
+
     def integrate(safe_state, inputs, params, held_output, stage_loop):
-        return integrate_period(safe_state, inputs, params, held_output, spec, stage_loop)
+        if twin is None:
+            return integrate_period(safe_state, inputs, params, held_output, spec, stage_loop)
+        output = integrate_period(
+            safe_state.output, inputs, params, held_output.output, spec, stage_loop
+        )
+        other = integrate_period(
+            safe_state.twin, inputs, params, held_output.twin, twin, stage_loop
+        )
+        return Twins(output[0], other[0]), Twins(output[1], other[1])
 
     period_step = spec.adjoint.period_step(
         PeriodParts(begin_period, integrate, end_period, lambda t0: period_field(t0, spec)), spec
@@ -367,16 +431,22 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
     def scan_step(carry, inputs):
         return period_step(carry, inputs, params, state0)
 
-    carry = lanes(initial_carry)(state0)
+    if twin is None:
+        carry = lanes(initial_carry)(state0)
+    else:
+        carry = TwinCarry(
+            lanes(initial_carry)(state0.output),
+            lanes(initial_carry)(state0.twin),
+            lanes(lambda _: metrics_lib.recovery_init(dtype))(params.noise_std),
+        )
     last = spec.n_samples - 1
     steps = jnp.arange(last, dtype=dtype)
     gust_steps = None if gust is None else gust[:last]
     carry, records = jax.lax.scan(scan_step, carry, PeriodInputs(steps, noise[:last], gust_steps))
-    carry, _, _, last_record = at_sample(
-        carry, jnp.asarray(last, dtype) * period, noise[last], params, state0
+    last_inputs = PeriodInputs(
+        jnp.asarray(last, dtype), noise[last], None if gust is None else gust[last]
     )
-    if spec.save_trajectory and gust is not None:
-        last_record["gust"] = gust[last]
+    carry, _, _, last_record = begin_period(carry, last_inputs, params, state0)
     if spec.save_trajectory:
         records = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last_record)
         records = batch_first(records)
@@ -390,8 +460,21 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
         values["divergence_time"] = jnp.where(c.alive, jnp.nan, c.divergence_time)
         return values
 
-    values = lanes(outcome)(carry, params)
-    return SimulationResult(batch_first(values), batch_first(carry.state), records)
+    if twin is None:
+        values = lanes(outcome)(carry, params)
+        return SimulationResult(batch_first(values), batch_first(carry.state), records)
+
+    def twin_outcome(c: TwinCarry, p: ClosedLoopParams):
+        values, twin_values = outcome(c.output, p), outcome(c.twin, p)
+        names = (*metrics_lib.TWIN_METRICS, *metrics_lib.TWIN_FLAGS)
+        values.update({metrics_lib.TWIN_PREFIX + n: twin_values[n] for n in names})
+        either = values["diverged"] | twin_values["diverged"]
+        values.update(metrics_lib.pair_values(values, twin_values, c.recovery, either))
+        return values
+
+    values = lanes(twin_outcome)(carry, params)
+    final = Twins(batch_first(carry.output.state), batch_first(carry.twin.state))
+    return SimulationResult(batch_first(values), final, records)
 
 
 def simulate(params: ClosedLoopParams, key: PRNGKeyArray, spec: SimSpec) -> SimulationResult:

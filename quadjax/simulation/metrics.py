@@ -303,3 +303,69 @@ def finalize(
     values["survival_time"] = jnp.where(diverged, divergence_time, t_final)
     values.update({f"{m.name}_survived": computed[m.name] for m in METRICS if m.cost_term})
     return values
+
+
+# --- The state-feedback twin (``controller.state_feedback_twin``) ---
+
+TWIN_PREFIX = "twin_"
+TWIN_METRICS = (
+    "final_position_error", "position_rms_window", "yaw_rms_window", "ise_position",
+    "settling_time_position", "peak_tilt",
+)  # fmt: skip
+"""The twin's own metrics, stored as ``twin_NAME`` (the estimation terms do not apply to it):
+those its success needs and those it is compared on."""
+
+TWIN_FLAGS = ("diverged", "divergence_reason", "divergence_time")  # stored as twin_NAME
+
+
+@dataclass(frozen=True)
+class PairMetric:
+    """A metric of an output-feedback trajectory against its state-feedback twin, NaN where
+    either diverged."""
+
+    name: str
+    unit: str
+    doc: str
+
+
+PAIR_METRICS = (
+    PairMetric("recovery_position_error", "m", "largest distance between the positions of the "
+               "output-feedback trajectory and its state-feedback twin over the horizon"),
+    PairMetric("recovery_attitude_error", "rad", "largest norm of the (phi, theta, psi) "
+               "differences, wrapped, between the trajectory and its twin"),
+    PairMetric("cost_ratio", "1", "ise_position of the output-feedback trajectory over its twin's"),
+)  # fmt: skip
+
+
+def twin_variables() -> dict[str, str]:
+    """Every variable a study with the twin adds, with its unit ('' for flags)."""
+    out = {TWIN_PREFIX + name: METRIC_UNITS[name] for name in TWIN_METRICS}
+    out.update(
+        {TWIN_PREFIX + name: "s" if name == "divergence_time" else "" for name in TWIN_FLAGS}
+    )
+    out.update({m.name: m.unit for m in PAIR_METRICS})
+    return out
+
+
+def recovery_init(dtype) -> Float[Array, "2"]:
+    """The running (position, attitude) distances of a trajectory from its twin."""
+    return jnp.zeros((2,), dtype)
+
+
+def recovery_update(peaks, X, X_twin, both_alive) -> Float[Array, "2"]:
+    """The peaks with one sample of the two true states (while both trajectories are alive)."""
+    dxi = X[0:3] - X_twin[0:3]
+    deta = wrap_angle(X[6:9] - X_twin[6:9])
+    distances = jnp.stack([jnp.sqrt(dot(dxi, dxi)), jnp.sqrt(dot(deta, deta))])
+    return jnp.where(both_alive, jnp.maximum(peaks, distances), peaks)
+
+
+def pair_values(values, twin_values, peaks, either_diverged) -> dict[str, Array]:
+    """The :data:`PAIR_METRICS` of a trajectory (``values``: its finalized metrics) and its
+    twin (``twin_values``), from the peaks of :func:`recovery_update`."""
+    computed = {
+        "recovery_position_error": peaks[0],
+        "recovery_attitude_error": peaks[1],
+        "cost_ratio": values["ise_position_survived"] / twin_values["ise_position_survived"],
+    }
+    return {m.name: jnp.where(either_diverged, jnp.nan, computed[m.name]) for m in PAIR_METRICS}

@@ -68,6 +68,11 @@ class SimSpec:
         "both); 64 runs in 32 where 64-bit floats are off (QUADJAX_X64=0)",
         section="sim", yaml_type=Literal[64, 32],
     )  # fmt: skip
+    state_feedback_twin: bool = setting(
+        False, "true: beside each trajectory, its state-feedback twin (the same plant, draws and "
+        "gusts, the controller fed the true states) in the same solve, and the metrics of the "
+        "pair (recovery errors, cost ratio, twin_*)", section="controller", yaml_type=bool,
+    )  # fmt: skip
     solver: AbstractMethod
     observer: AbstractObserver
     controller: AbstractController  # with its switching law
@@ -78,6 +83,15 @@ class SimSpec:
     # how reverse mode differentiates the loop (not a scenario key; the tuning chooses it)
     adjoint: AbstractAdjoint = RecomputePeriods()
     save_trajectory: bool = False  # keep one record per sensor sample (not a scenario key)
+
+    def twin_spec(self) -> SimSpec:
+        """The settings of the state-feedback twin: these, with the controller fed the true
+        states."""
+        from dataclasses import replace
+
+        from .feedback import StateFeedback
+
+        return replace(self, feedback=StateFeedback(), state_feedback_twin=False)
 
     @property
     def period(self) -> float:

@@ -18,6 +18,8 @@ DESIGNS = {
     "drag + Dryden gusts": (
         "plant.aerodynamics=linear", "plant.drag=0.1", "disturbance.gust_intensity=2",
     ),
+    # the paper's design beside its state-feedback twin, in one solve: the twin's cost
+    "paper + state-feedback twin": ("controller.state_feedback_twin=true",),
 }  # fmt: skip
 
 
