@@ -290,6 +290,7 @@ def plot(
     confidence: float = 0.95,
     fmt: str = "png",
     theorem1: bool = False,
+    certificate: bool = False,
     **thresholds,
 ) -> dict:
     """Figures, their CSVs and the HTML report of a sweep's results folder.
@@ -303,10 +304,16 @@ def plot(
       without noise) and write ``RESULTS/theorem1.csv`` (kept, and reused while the study's
       hash is unchanged); a study of another observer than the paper's raises
       :class:`~quadjax.analysis.theorem1.NotApplicable`.
+    - ``certificate``: also evaluate the local certificate at every grid point (the noise-free
+      one-period map's spectral radius at the reference and a sampled level set,
+      :func:`quadjax.engine.certificates.local_certificate_table`) and write
+      ``RESULTS/certificate.csv`` (kept, and reused while the study's hash is unchanged); the
+      success heatmaps mark the locally stable cells.
     - ``**thresholds``: success thresholds overriding the study's.
 
-    **Returns:** ``{"figures": [...], "report": path, "theorem1": table or None}``; figures go
-    to ``RESULTS/figures/``, the report to ``RESULTS/report.html``.
+    **Returns:** ``{"figures": [...], "report": path, "theorem1": table or None,
+    "certificate": table or None}``; figures go to ``RESULTS/figures/``, the report to
+    ``RESULTS/report.html``.
     """
     from .engine.pilot import read_pilot
     from .plotting.heatmaps import check_plot_options, plot_cells
@@ -315,6 +322,9 @@ def plot(
     results = Path(results)
     ds = open_sweep(results)
     if "adaptive" in ds.attrs:
+        if certificate:
+            raise ResultsError(f"{results}: --certificate reads a grid's points; an adaptive map "
+                               "has none")  # fmt: skip
         return _plot_adaptive(results, ds, where, levels, fmt, theorem1)
     check_plot_options(ds, x, y, metric, where, levels, confidence, fmt)  # before writing
     certificate = summary = None
@@ -323,6 +333,12 @@ def plot(
         grid = [d for d in ds["diverged"].dims if d != "seed"]
         certified = np.asarray(certificate["certified"], bool).reshape([ds.sizes[d] for d in grid])
         ds = ds.assign(certified=(grid, certified))  # outlined on the success heatmaps
+    local = local_summary = None
+    if certificate:
+        local, local_summary = local_certificate(results, ds, max(levels), **thresholds)
+        grid = [d for d in ds["diverged"].dims if d != "seed"]
+        stable = np.asarray(local["locally_stable"], bool).reshape([ds.sizes[d] for d in grid])
+        ds = ds.assign(locally_stable=(grid, stable))  # marked on the success heatmaps
     figures_dir = results / "figures"
     made = plot_cells(ds, figures_dir, x, y, metric, where, levels, confidence, fmt,
                       also=["png"], with_tables=True, **thresholds)  # fmt: skip
@@ -330,10 +346,35 @@ def plot(
     captions = [
         (path.with_suffix(".png"), describe(table, quantity)) for path, table, quantity in made
     ]
+    if TWIN_FLAG in ds:  # run beside the state-feedback twin: the recovery of its region
+        from .plotting.separation import plot_recovery
+
+        formats = dict.fromkeys([fmt, "png"])  # the report shows the png
+        recovery, figure = plot_recovery(ds, results / "recovery.csv",
+                                         [figures_dir / f"recovery.{f}" for f in formats],
+                                         **thresholds)  # fmt: skip
+        if figure is not None:
+            paths.append(figure)
+            captions.append((figure.with_suffix(".png"), _recovery_caption(recovery)))
     pilot = read_pilot(results)
     report = write_report(ds, results / "report.html", captions, certificate, summary, pilot,
-                          _unread_axes(results))  # fmt: skip
-    return {"figures": paths, "report": report, "theorem1": certificate}
+                          _unread_axes(results), local=local, local_summary=local_summary)  # fmt: skip
+    return {"figures": paths, "report": report, "theorem1": certificate, "certificate": local}
+
+
+TWIN_FLAG = "twin_diverged"  # in the results of a study run beside its state-feedback twin
+
+
+def _recovery_caption(table) -> str:
+    """What the recovery figure shows, with its extremes (from RESULTS/recovery.csv)."""
+    known = table.dropna(subset=["recovery_share"])
+    text = ("Share of the state-feedback twin's successes that output feedback also succeeds on "
+            "(P(output feedback succeeds | twin succeeds), exact 95 % intervals shaded), and "
+            "the median over the pairs of the largest distance between the two positions.")  # fmt: skip
+    if len(known):
+        text += (f" Across cells the share runs from {known['recovery_share'].min():.2f} to "
+                 f"{known['recovery_share'].max():.2f}; the table is recovery.csv.")  # fmt: skip
+    return text
 
 
 def _plot_adaptive(results: Path, ds: xr.Dataset, where, levels, fmt, theorem1) -> dict:
@@ -361,7 +402,12 @@ def _plot_adaptive(results: Path, ds: xr.Dataset, where, levels, fmt, theorem1) 
     made = plot_adaptive(ds, results / "figures", chosen, where, fmt)
     report = write_report(ds, results / "report.html", made, pilot=read_pilot(results),
                           adaptive=json.loads(ds.attrs["adaptive"]))  # fmt: skip
-    return {"figures": [path for path, _ in made], "report": report, "theorem1": None}
+    return {
+        "figures": [path for path, _ in made],
+        "report": report,
+        "theorem1": None,
+        "certificate": None,
+    }
 
 
 def _unread_axes(results: Path) -> dict[str, list[str]]:
@@ -376,6 +422,45 @@ def _unread_axes(results: Path) -> dict[str, list[str]]:
             return load_study(results / "study.yaml").unread_axes()
     except ConfigError:
         return {}
+
+
+def local_certificate(results: Path, ds: xr.Dataset, level: float = 0.9, **thresholds):
+    """``RESULTS/certificate.csv`` (computed, or reused for the same study hash) with each grid
+    point's empirical ``success_rate``, and a summary sentence."""
+    import pandas as pd
+
+    from .analysis.success import success, valid_mask
+    from .engine.certificates import local_certificate_table
+
+    path = results / "certificate.csv"
+    marker = results / ".certificate.hash"
+    study_hash = ds.attrs.get("study_hash", "")
+    if path.exists() and marker.exists() and marker.read_text() == study_hash:
+        table = pd.read_csv(path, keep_default_na=False, na_values=[""])
+        table["not_applicable"] = table["not_applicable"].fillna("")
+    else:
+        table = local_certificate_table(load_study(results / "study.yaml"))
+        marker.unlink(missing_ok=True)
+    rate = success(ds, **thresholds).sum("seed") / valid_mask(ds).sum("seed")
+    table["success_rate"] = np.asarray(rate.values).ravel()
+    table.to_csv(path, index=False)
+    marker.write_text(study_hash)
+    applicable = table["not_applicable"] == ""
+    stable = table["locally_stable"].astype(bool)
+    reasons = sorted(set(table.loc[~applicable, "not_applicable"]))
+    succeeds = table["success_rate"] >= level
+    summary = (
+        f"The local certificate (the noise-free one-period map's spectral radius at the reference "
+        f"below 1) holds at {int(stable.sum())} of {len(table)} grid points; "
+        f"{int((applicable & ~stable).sum())} applicable points are not locally stable, "
+        f"{int((~applicable).sum())} not applicable"
+        + (f" ({'; '.join(reasons)})" if reasons else "")
+        + f". Of the {int(succeeds.sum())} points with an empirical success rate of at least "
+        f"{level:.0%}, it certifies {int((stable & succeeds).sum())}; it certifies "
+        f"{int((stable & ~succeeds).sum())} below that rate (a local claim, noise-free: the runs "
+        "start farther and are noisy)."
+    )
+    return table, summary
 
 
 def theorem1_table(results: Path, ds: xr.Dataset, level: float = 0.9):

@@ -337,6 +337,14 @@ def plot(
     theorem1: Annotated[
         bool, typer.Option("--theorem1", help="Evaluate the paper's Theorem 1 (simulates again).")
     ] = False,
+    certificate: Annotated[
+        bool,
+        typer.Option(
+            "--certificate",
+            help="Evaluate the local certificate (one-period "
+            "map at the reference) at every grid point: RESULTS/certificate.csv.",
+        ),
+    ] = False,
 ) -> None:
     """Heatmaps (with their CSVs) and the HTML report of a sweep's results."""
     from .analysis.theorem1 import NotApplicable
@@ -358,7 +366,7 @@ def plot(
         _fail(f"--format {format_}: expected png, svg or pdf")
     try:
         made = plot(results, x, y, metric, fixed, tuple(level or (0.5, 0.9)), confidence,
-                    format_, theorem1)  # fmt: skip
+                    format_, theorem1, certificate)  # fmt: skip
     except (ConfigError, ResultsError, NotApplicable) as exc:  # SelectionError is a ConfigError
         _fail(str(exc))
     except OSError as exc:  # the folder or a figure cannot be written
@@ -366,6 +374,8 @@ def plot(
     typer.echo(f"wrote {len(made['figures'])} figures and their CSVs to {results}/figures/")
     if made["theorem1"] is not None:
         typer.echo(f"wrote {results}/theorem1.csv")
+    if made["certificate"] is not None:
+        typer.echo(f"wrote {results}/certificate.csv")
     typer.echo(f"report: {made['report']}")
 
 

@@ -40,6 +40,15 @@ STUDIES = {
     "actuators": ({"x": "plant.motor_tau", "y": "plant.omega_max"}, False),
     # an adaptive map: its figures are every pair of its axes
     "region_4d": ({}, False),
+    # beside the state-feedback twin: recovery.csv and figures/recovery.png besides the heatmaps
+    "separation_recovery": (
+        {
+            "x": "observer.theta",
+            "y": "initial_state.magnitude",
+            "metric": "recovery_position_error",
+        },
+        False,
+    ),
 }
 
 

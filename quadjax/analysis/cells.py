@@ -28,6 +28,9 @@ class SelectionError(ConfigError, ValueError):
     """A bad axis, metric or selection; its message lists the valid names."""
 
 
+CERTIFICATE_MARKS = ("certified", "locally_stable")  # Theorem 1's, the local certificate's
+
+
 def clopper_pearson(successes, n, confidence: float = 0.95):
     """Exact two-sided interval of a binomial proportion, elementwise.
 
@@ -141,7 +144,7 @@ class CellTable:
             [c for c in frame.columns if c.startswith(f"{self.metric}_")] if self.metric else []
         )
         columns += [f"label_{level:g}" for level in self.levels]
-        columns += ["certified"] if "certified" in frame else []
+        columns += [name for name in CERTIFICATE_MARKS if name in frame]
         return pd.DataFrame({c: frame[c] for c in columns})
 
     def subtitle(self) -> str:
@@ -209,9 +212,10 @@ def cell_table(
                 cells[f"{metric}_q{q}"] = quantile.drop_vars("quantile")
     for level in levels:
         cells[f"label_{level:g}"] = (successes.dims, label_cells(low, high, level))
-    if "certified" in ds:  # Theorem 1 (grid points): a cell is certified if all it pools are
-        certified = ds["certified"].astype(bool)
-        cells["certified"] = certified.stack(points=pooled).all("points") if pooled else certified
+    for name in CERTIFICATE_MARKS:  # grid points: a cell is marked if all it pools are
+        if name in ds:
+            marked = ds[name].astype(bool)
+            cells[name] = marked.stack(points=pooled).all("points") if pooled else marked
     cells = cells.transpose(*dims)
     drop = [
         c

@@ -58,3 +58,132 @@ def theorem1_quantities(study: Study, noise: bool = True, batch: int = 64) -> di
     criterion = study.success_criterion()
     success = np.asarray(criterion.evaluate(outcomes, noise_std)).reshape(values["G"].shape)
     return {**values, "success": success}
+
+
+# --- The local certificate: the one-period map's spectral radius at the reference ---
+
+SETTLE_SECONDS = 30.0  # noise-free time at the reference over which the Riccati state settles
+EQUILIBRIUM_TOLERANCE = 1e-6  # largest offset of x* from the reference (m + rad) that counts
+PLANT_RADII = np.geomspace(1e-5, 10.0, 37)  # plant-state radii of the levels tried (level set)
+
+
+def local_not_applicable(spec) -> str:
+    """Why a design has no local certificate ('' where it has one)."""
+    from ..model.controller import Sign
+    from ..model.reference import SetPoint
+
+    if spec.rtol is not None:
+        return "adaptive steps: the one-period map is not smooth"
+    if not isinstance(spec.reference, SetPoint):
+        return "a moving reference: no equilibrium"
+    if isinstance(spec.controller.switching, Sign):
+        return "sign switching: not differentiable on the sliding surface"
+    return ""
+
+
+def _axis_rows(study: Study) -> list[dict]:
+    """Each grid point's axis values (C order), numbers as floats, labels as strings."""
+    import itertools
+
+    rows = []
+    for index in itertools.product(*(range(d.size) for d in study.dimensions)):
+        row = {}
+        for dim, i in zip(study.dimensions, index):
+            for key, values in dim.values.items():
+                numeric = np.issubdtype(np.asarray(values).dtype, np.number)
+                row[key] = float(values[i]) if numeric else str(values[i])
+        rows.append(row)
+    return rows
+
+
+def _empty_certificate(reason: str = "") -> dict:
+    return dict(spectral_radius=np.nan, decay_rate=np.nan, locally_stable=False,
+                level_set=np.nan, level_set_radius=np.nan, level_set_periods=np.nan,
+                residual=np.nan, reference_offset=np.nan, not_applicable=reason)  # fmt: skip
+
+
+def _variant_certificates(study: Study, variant: int, params, settle_seconds: float,
+                          level_sets: bool, directions: int) -> dict[int, dict]:  # fmt: skip
+    """The local certificate of each grid point of one variant (point index -> columns)."""
+    import dataclasses
+
+    from ..simulation import floquet
+
+    spec = dataclasses.replace(study.variant_spec(variant), precision=64,
+                               state_feedback_twin=False, save_trajectory=False)  # fmt: skip
+    points = list(study.variant_points(variant))
+    reason = local_not_applicable(spec)
+    gusty = np.asarray(params.disturbance.gust_intensity)[points] > 0
+    out = {p: _empty_certificate(reason or ("gusts: the loop is not autonomous" if gust else ""))
+           for p, gust in zip(points, gusty)}  # fmt: skip
+    # points whose parameters are the same (they differ in drawn axes only) share a certificate
+    todo, first_of = [], {}
+    for p in points:
+        if not out[p]["not_applicable"]:
+            key = b"".join(np.asarray(leaf[p]).tobytes() for leaf in jax.tree.leaves(params))
+            first_of.setdefault(key, p)
+            todo.append((p, first_of[key]))
+    unique = sorted(set(first for _, first in todo))
+    if not unique:
+        return out
+    periods = int(round(settle_seconds / spec.period))
+    chosen = jax.tree.map(lambda leaf: leaf[np.asarray(unique)], params)
+    found = jax.device_get(floquet.linearise_batch(chosen, spec, periods))
+    like = jax.tree.map(lambda leaf: leaf[0], found.state)
+    plant = floquet.plant_block(like)
+
+    def mapped(vectors, p, n):
+        return floquet.map_rows(vectors, p, spec, like, n)
+
+    for j, p in enumerate(unique):
+        row = out[p]
+        J = np.asarray(found.jacobian[j])
+        row["residual"] = float(found.residual[j])
+        row["reference_offset"] = offset = float(found.reference_offset[j])
+        if not (np.isfinite(J).all() and offset < EQUILIBRIUM_TOLERANCE):
+            row["not_applicable"] = (
+                f"no equilibrium at the reference (the search ends {offset:.3g} away)"
+            )
+            continue
+        rho = float(np.max(np.abs(np.linalg.eigvals(J))))
+        row.update(spectral_radius=rho, decay_rate=float(np.log(rho) / spec.period),
+                   locally_stable=bool(rho < 1))  # fmt: skip
+        if rho < 1 and level_sets:
+            point_params = jax.tree.map(lambda leaf, j=j: leaf[j], chosen)
+            x_star = np.asarray(
+                floquet.flatten_state(jax.tree.map(lambda leaf, j=j: leaf[j], found.state))
+            )
+            n = floquet.contracting_periods(J)
+            level, radius = floquet.level_set_estimate(
+                lambda x, point_params=point_params, n=n: mapped(x, point_params, n), x_star,
+                floquet.lyapunov_matrix(np.linalg.matrix_power(J, n)), plant, PLANT_RADII,
+                directions,
+            )  # fmt: skip
+            row.update(level_set=level, level_set_radius=radius, level_set_periods=n)
+    for p, first in todo:
+        out[p] = dict(out[first])
+    return out
+
+
+def local_certificate_table(study: Study, settle_seconds: float = SETTLE_SECONDS,
+                            level_sets: bool = True, directions: int = 64):  # fmt: skip
+    """The local certificate of every grid point of ``study``, as a ``pandas.DataFrame``.
+
+    Per point: its axis values, ``spectral_radius`` $\\rho$ of the noise-free one-period map's
+    Jacobian at the equilibrium at the reference (:mod:`quadjax.simulation.floquet`, at the step
+    the study's kernel runs and in 64 bits), ``decay_rate`` $\\ln(\\rho)/T$ (1/s),
+    ``locally_stable`` ($\\rho < 1$), ``level_set`` and ``level_set_radius`` (the sampled estimate
+    of :func:`~quadjax.simulation.floquet.level_set_estimate`; NaN where not stable),
+    ``residual`` and ``reference_offset`` of the equilibrium found, and ``not_applicable`` (why
+    there is none: empty where there is one). Axes the certificate does not read (the initial
+    error, the noise) repeat its value.
+    """
+    import pandas as pd
+
+    params = stacked_params(study)
+    columns = {}
+    for variant in range(study.n_variants):
+        columns.update(_variant_certificates(study, variant, params, settle_seconds, level_sets,
+                                             directions))  # fmt: skip
+    rows = _axis_rows(study)
+    return pd.DataFrame([{**row, **columns[p]} for p, row in enumerate(rows)])

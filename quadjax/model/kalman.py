@@ -135,6 +135,9 @@ class ExtendedKalmanFilter(AbstractObserver):
         )
         return state.X_hat, attitude_of((*X_hat[:6], phi, theta, *X_hat[8:]))
 
+    def bounded_part(self, state):
+        return state.X_hat
+
     def in_domain(self, state):
         X_hat = rows(state.X_hat)
         return jnp.all(

@@ -209,6 +209,12 @@ class AbstractObserver(eqx.Module):
     def in_domain(self, state):
         """False where the estimate cannot be used (a divergence)."""
 
+    def bounded_part(self, state):
+        r"""What of the state ``metrics.state_bound`` bounds: the estimate, not a gain or
+        covariance state that legitimately grows with the design's gains (the Riccati $P$
+        grows like $\Theta^{2n-1}$: entries past $10^6$ at $\Theta = 16$)."""
+        return state
+
 
 class RiccatiObserver(AbstractObserver):
     r"""The paper's high-gain observer (eq. 7) in canonical coordinates, gain from eq. (8).
@@ -228,6 +234,9 @@ class RiccatiObserver(AbstractObserver):
 
     def in_domain(self, state):
         return canonical_in_domain(state.Z_hat)
+
+    def bounded_part(self, state):
+        return state.Z_hat
 
 
 class HighGainState(eqx.Module):

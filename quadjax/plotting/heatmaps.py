@@ -485,6 +485,16 @@ def heatmap_figure(ds: xr.Dataset, table: CellTable, quantity: str) -> Figure:
                           label=f"certified by Theorem 1 ({share})")  # fmt: skip
             if not certified.any():
                 axes.plot([], [], " ", label=f"certified by Theorem 1 (outlined): {share}")
+        if "locally_stable" in table.cells:
+            stable = table.cells["locally_stable"].values.astype(bool)
+            share = f"{int(stable.sum())} of {stable.size} cells"
+            label = f"locally exponentially stable, one-period map rho < 1 ({share})"
+            points = [grid.point(i, j, 0.12, 0.85) for i, j in zip(*np.nonzero(stable))]
+            if points:
+                axes.scatter(*zip(*points), marker="o", s=22, facecolor="black",
+                             edgecolor="white", linewidth=0.6, zorder=6, label=label)  # fmt: skip
+            else:
+                axes.plot([], [], " ", label=label)
     axes.set_title(title_of(table, quantity, _seeds_note(table)), fontsize=9)
     legend_below(figure, axes, ncols=2)
     return figure

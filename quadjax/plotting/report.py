@@ -179,6 +179,8 @@ def write_report(
     pilot: PilotResult | None = None,
     unread_axes: dict[str, list[str]] | None = None,
     adaptive: dict | None = None,
+    local: pd.DataFrame | None = None,
+    local_summary: str | None = None,
 ) -> Path:
     """Write the report of a results dataset to ``out`` (``RESULTS/report.html``).
 
@@ -186,7 +188,9 @@ def write_report(
     :func:`quadjax.analysis.theorem1.certified_table`, with its summary sentence; ``pilot`` the
     pilot that chose the step and precision (``RESULTS/pilot.json``), if one ran;
     ``unread_axes`` the axes each variant's designs do not read (:meth:`Study.unread_axes`);
-    ``adaptive`` the summary of an adaptive map (its dataset's ``adaptive`` attribute).
+    ``adaptive`` the summary of an adaptive map (its dataset's ``adaptive`` attribute);
+    ``local`` the local certificate's table
+    (:func:`quadjax.engine.certificates.local_certificate_table`), with its summary sentence.
     """
     out = Path(out)
     study_yaml = ds.attrs.get("study", "")
@@ -246,6 +250,13 @@ def write_report(
     else:
         parts.append(f"<p>{html.escape(theorem1_summary or '')}</p>")
         parts.append(table_html(theorem1))
+    parts.append("<h2>Local certificate: the one-period map at the reference</h2>")
+    if local is None:
+        parts.append("<p>Not evaluated for this folder (run <code>quadjax plot RESULTS "
+                     "--certificate</code>).</p>")  # fmt: skip
+    else:
+        parts.append(f"<p>{html.escape(local_summary or '')}</p>")
+        parts.append(table_html(local, ("not_applicable",)))
     parts.append("<h2>Step and precision</h2>")
     numerics = html.escape(ds.attrs.get("numerics", ""))
     if pilot is None:

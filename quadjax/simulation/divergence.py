@@ -27,7 +27,8 @@ def _non_finite(state, solver_ok, params, spec):
 
 
 def _state_bound(state, solver_ok, params, spec):
-    leaves = jax.tree.leaves(state)
+    observer = None if state.observer is None else spec.observer.bounded_part(state.observer)
+    leaves = jax.tree.leaves((state.X, observer, state.thrust, state.controller, state.rotors))
     return jnp.max(jnp.stack([jnp.max(jnp.abs(leaf)) for leaf in leaves])) > (
         params.metrics.state_bound
     )
@@ -53,7 +54,12 @@ def _solver_failure(state, solver_ok, params, spec):
 
 DIVERGENCE_CHECKS = (
     DivergenceCheck("non_finite", "a state became NaN or infinite", _non_finite),
-    DivergenceCheck("state_bound", "a state exceeded metrics.state_bound", _state_bound),
+    DivergenceCheck(
+        "state_bound",
+        "a state (plant, estimate, thrust, controller, rotors; not a Riccati or covariance "
+        "state) exceeded metrics.state_bound",
+        _state_bound,
+    ),
     DivergenceCheck("tilt_limit", "|phi| or |theta| exceeded metrics.tilt_limit", _tilt_limit),
     DivergenceCheck(
         "thrust_singular",

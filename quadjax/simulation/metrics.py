@@ -43,7 +43,10 @@ class MetricSettings(eqx.Module):
     thrust_min_fraction: Float[Array, ""] = setting(
         0.01, "u1 below this fraction of the model's hover thrust is a divergence", gt=0, lt=1
     )
-    state_bound: Float[Array, ""] = setting(1e6, "any |state| beyond this is a blow-up", gt=0)
+    state_bound: Float[Array, ""] = setting(
+        1e6, "any |state| beyond this is a blow-up (plant, estimate, thrust, controller, rotors; "
+        "not the observer's Riccati or covariance state)", gt=0,
+    )  # fmt: skip
 
 
 class Sample(eqx.Module):

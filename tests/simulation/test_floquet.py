@@ -1,0 +1,109 @@
+"""The local certificate: the noise-free one-period map at the reference, linearised by autodiff,
+checked against finite differences, against the decay of a separate noise-free run, and
+against a design it must refuse."""
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import numpy as np
+import pytest
+
+import quadjax
+from quadjax.engine.certificates import local_certificate_table, local_not_applicable
+from quadjax.engine.kernel import stacked_params
+from quadjax.simulation import floquet
+from quadjax.simulation.loop import simulate_batch_jit, simulate_jit
+
+# A design whose slowest mode is simple and known: the position surfaces' slowest pole, -0.5
+# (the observer, at Theta = 4, and the other poles are faster).
+BASE = {"name": "c", "n_seeds": 1, "pilot": False, "axes": {"observer.theta": [4.0]},
+        "scenario": {"controller": {"poles_xi": [-0.5, -2.0, -3.0], "pole_psi": -3.0}}}  # fmt: skip
+SLOWEST_POLE = -0.5
+
+
+@pytest.fixture(scope="module")
+def paper_point():
+    study = quadjax.load_study(BASE)
+    spec = dataclasses.replace(study.variant_spec(0), precision=64)
+    params = jax.tree.map(lambda leaf: leaf[0], stacked_params(study))
+    # the engine's program, as local_certificate_table runs it (settle 10 s): compiled once here
+    batch = jax.tree.map(lambda leaf: leaf[None], params)
+    found = jax.device_get(floquet.linearise_batch(batch, spec, 1000))
+    return study, spec, params, jax.tree.map(lambda leaf: leaf[0], found)
+
+
+def test_the_equilibrium_is_at_the_reference_and_the_symmetric_coordinates_round_trip(paper_point):
+    _, spec, params, found = paper_point
+    assert found.residual < 1e-10 and found.reference_offset < 1e-12
+    x = floquet.flatten_state(found.state)
+    back = floquet.unflatten_state(x, found.state)
+    for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(found.state)):
+        np.testing.assert_array_equal(a, b)
+    P = found.state.observer.P_lateral
+    np.testing.assert_array_equal(P, P.T)
+    assert len(x) == 12 + 12 + 10 + 3 + 2  # X, Z_hat, the upper triangles of P, (u1, u1')
+
+
+def test_the_jacobian_is_the_finite_difference_of_the_one_period_map(paper_point):
+    _, spec, params, found = paper_point
+    F = jax.jit(floquet.map_of_flat(params, spec, found.state))
+    x = np.asarray(floquet.flatten_state(found.state))
+    h = 1e-6 * np.maximum(1.0, np.abs(x))
+    columns = [(np.asarray(F(x + h[i] * e)) - np.asarray(F(x - h[i] * e))) / (2 * h[i])
+               for i, e in enumerate(np.eye(len(x)))]  # fmt: skip
+    np.testing.assert_allclose(np.stack(columns, axis=1), found.jacobian, rtol=1e-5, atol=1e-7)
+
+
+def test_the_spectral_radius_is_the_decay_of_a_noise_free_run(paper_point):
+    """ln(rho)/T is the slowest pole of the sliding dynamics, and a separate simulation
+    (simulate_batch, noise off) from a small offset at the reference decays at that rate once
+    the faster modes have died out."""
+    study, spec, params, found = paper_point
+    rho = np.max(np.abs(np.linalg.eigvals(found.jacobian)))
+    reference = np.asarray(found.state.X)
+    X0 = reference + 1e-4 * np.r_[1, -1, 1, 0, 0, 0, 0, 0, 0.5, 0, 0, 0]
+    run = dataclasses.replace(spec, t_final=30.0, save_trajectory=True)
+    quiet = np.zeros_like(params.noise_std)
+    start = eqx.tree_at(lambda p: (p.X0, p.X_hat0, p.noise_std, p.attitude_noise_std), params,
+                        (X0, X0 + 1e-4, quiet, quiet))  # fmt: skip
+    batch = jax.tree.map(lambda leaf: np.asarray(leaf)[None], start)
+    result = simulate_batch_jit(batch, jax.random.split(jax.random.key(0), 1), run)
+    distance = np.linalg.norm(np.asarray(result.trajectory["X"][0]) - reference, axis=-1)
+    t = np.arange(len(distance)) * spec.period
+    tail = (t >= 15) & (t <= 30)
+    slope = np.polyfit(t[tail], np.log(distance[tail]), 1)[0]
+    np.testing.assert_allclose(np.log(rho) / spec.period, SLOWEST_POLE, rtol=1e-6)
+    np.testing.assert_allclose(slope, np.log(rho) / spec.period, rtol=1e-3)
+
+
+def test_the_table_marks_what_it_cannot_certify():
+    study = quadjax.load_study({**BASE,
+                                "variants": [{"name": "paper"},
+                                             {"name": "sign", "controller.switching": "sign"},
+                                             {"name": "mismatch", "model.m": 0.6}]})  # fmt: skip
+    table = local_certificate_table(study, settle_seconds=10.0, level_sets=False)
+    paper, sign, mismatch = (table[table["variant"] == name].iloc[0] for name in
+                             ("paper", "sign", "mismatch"))  # fmt: skip
+    assert paper["locally_stable"] and paper["not_applicable"] == ""
+    np.testing.assert_allclose(paper["decay_rate"], SLOWEST_POLE, rtol=1e-6)
+    assert sign["not_applicable"].startswith("sign switching") and not sign["locally_stable"]
+    assert mismatch["not_applicable"].startswith("no equilibrium at the reference")
+    spec = study.variant_spec(0)
+    assert local_not_applicable(dataclasses.replace(spec, rtol=1e-6, atol=1e-8)).startswith(
+        "adaptive"
+    )
+
+
+def test_a_riccati_state_past_the_state_bound_is_not_a_divergence():
+    """At Theta = 16 the stationary Riccati P has entries near 3e6 (they grow like Theta^7): past
+    metrics.state_bound, which bounds the estimate but not P; noise-free from the paper's start
+    the loop converges."""
+    scenario = quadjax.Scenario.model_validate({"observer": {"theta": 16.0},
+                                                "sensor": {"noise_std": 0.0,
+                                                           "attitude_noise_std": 0.0}})  # fmt: skip
+    result = jax.device_get(simulate_jit(scenario.params(), jax.random.key(0),
+                                                 scenario.spec(save_trajectory=True)))  # fmt: skip
+    P = np.asarray(result.trajectory["observer"].P_lateral)
+    assert np.abs(P).max() > 1e6 and not result.metrics["diverged"]
+    assert result.metrics["final_position_error"] < 1e-3
