@@ -327,11 +327,13 @@ def plot(
                                "has none")  # fmt: skip
         return _plot_adaptive(results, ds, where, levels, fmt, theorem1)
     check_plot_options(ds, x, y, metric, where, levels, confidence, fmt)  # before writing
-    certificate = summary = None
+    theorem1_result = summary = None
     if theorem1:
-        certificate, summary = theorem1_table(results, ds, max(levels))
+        theorem1_result, summary = theorem1_table(results, ds, max(levels))
         grid = [d for d in ds["diverged"].dims if d != "seed"]
-        certified = np.asarray(certificate["certified"], bool).reshape([ds.sizes[d] for d in grid])
+        certified = np.asarray(theorem1_result["certified"], bool).reshape(
+            [ds.sizes[d] for d in grid]
+        )
         ds = ds.assign(certified=(grid, certified))  # outlined on the success heatmaps
     local = local_summary = None
     if certificate:
@@ -357,9 +359,9 @@ def plot(
             paths.append(figure)
             captions.append((figure.with_suffix(".png"), _recovery_caption(recovery)))
     pilot = read_pilot(results)
-    report = write_report(ds, results / "report.html", captions, certificate, summary, pilot,
+    report = write_report(ds, results / "report.html", captions, theorem1_result, summary, pilot,
                           _unread_axes(results), local=local, local_summary=local_summary)  # fmt: skip
-    return {"figures": paths, "report": report, "theorem1": certificate, "certificate": local}
+    return {"figures": paths, "report": report, "theorem1": theorem1_result, "certificate": local}
 
 
 TWIN_FLAG = "twin_diverged"  # in the results of a study run beside its state-feedback twin

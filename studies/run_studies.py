@@ -24,9 +24,18 @@ import quadjax
 ROOT = Path(__file__).resolve().parent.parent
 STUDIES = {
     # name: (plot options, evaluate Theorem 1)
-    "separation_region": ({"x": "observer.theta", "y": "initial_error.magnitude"}, True),
+    # the local certificate (certificate.csv, marks on the heatmaps) where it applies
+    "separation_region": (
+        {"x": "observer.theta", "y": "initial_error.magnitude", "certificate": True},
+        True,
+    ),
     "theta_noise": (
-        {"x": "observer.theta", "y": "sensor.noise_std", "metric": "estimation_rms_position"},
+        {
+            "x": "observer.theta",
+            "y": "sensor.noise_std",
+            "metric": "estimation_rms_position",
+            "certificate": True,
+        },
         True,
     ),
     "gains_k_poles": ({"x": "controller.k_xi", "y": "controller.poles_xi"}, False),
@@ -40,12 +49,24 @@ STUDIES = {
     "actuators": ({"x": "plant.motor_tau", "y": "plant.omega_max"}, False),
     # an adaptive map: its figures are every pair of its axes
     "region_4d": ({}, False),
+    # the sensor rate (variants) against Theta, the certificate beside the empirical success
+    "sensor_rate": (
+        {
+            "x": "observer.theta",
+            "y": "variant",
+            "where": {"sensor.noise_std": 0.2},
+            "certificate": True,
+        },
+        False,
+    ),
     # beside the state-feedback twin: recovery.csv and figures/recovery.png besides the heatmaps
     "separation_recovery": (
         {
             "x": "observer.theta",
             "y": "initial_state.magnitude",
             "metric": "recovery_position_error",
+            "where": {"sensor.noise_std": 0.2},  # the heatmaps at the paper's noise
+            "certificate": True,
         },
         False,
     ),
@@ -243,6 +264,8 @@ def main(argv=None):
         print(f"  report: {made['report']}")
         if made["theorem1"] is not None:
             print(f"  {made['report'].parent / 'theorem1.csv'}")
+        if made["certificate"] is not None:
+            print(f"  {made['report'].parent / 'certificate.csv'}")
         if name == "region_4d":
             frame = best_theta_4d(out)
             frame.to_csv(out / "best_theta.csv", index=False)

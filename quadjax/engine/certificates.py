@@ -67,6 +67,16 @@ EQUILIBRIUM_TOLERANCE = 1e-6  # largest offset of x* from the reference (m + rad
 PLANT_RADII = np.geomspace(1e-5, 10.0, 37)  # plant-state radii of the levels tried (level set)
 
 
+def certificate_spec(spec):
+    """The settings the certificate runs at: the kernel's step and rate, in 64 bits; the
+    one-period map reads neither the horizon nor the twin, so every study of one design, step
+    and rate shares its program."""
+    import dataclasses
+
+    return dataclasses.replace(spec, precision=64, state_feedback_twin=False,
+                               save_trajectory=False, t_final=spec.period)  # fmt: skip
+
+
 def local_not_applicable(spec) -> str:
     """Why a design has no local certificate ('' where it has one)."""
     from ..model.controller import Sign
@@ -105,22 +115,22 @@ def _empty_certificate(reason: str = "") -> dict:
 def _variant_certificates(study: Study, variant: int, params, settle_seconds: float,
                           level_sets: bool, directions: int) -> dict[int, dict]:  # fmt: skip
     """The local certificate of each grid point of one variant (point index -> columns)."""
-    import dataclasses
-
     from ..simulation import floquet
 
-    spec = dataclasses.replace(study.variant_spec(variant), precision=64,
-                               state_feedback_twin=False, save_trajectory=False)  # fmt: skip
+    spec = certificate_spec(study.variant_spec(variant))
     points = list(study.variant_points(variant))
     reason = local_not_applicable(spec)
     gusty = np.asarray(params.disturbance.gust_intensity)[points] > 0
     out = {p: _empty_certificate(reason or ("gusts: the loop is not autonomous" if gust else ""))
            for p, gust in zip(points, gusty)}  # fmt: skip
-    # points whose parameters are the same (they differ in drawn axes only) share a certificate
+    # points that differ only in what the certificate does not read (drawn axes, the noise, the
+    # initial state: it starts at the reference) share one
+    read = eqx.tree_at(lambda q: (q.noise_std, q.attitude_noise_std, q.X0, q.X_hat0), params,
+                       replace_fn=np.zeros_like)  # fmt: skip
     todo, first_of = [], {}
     for p in points:
         if not out[p]["not_applicable"]:
-            key = b"".join(np.asarray(leaf[p]).tobytes() for leaf in jax.tree.leaves(params))
+            key = b"".join(np.asarray(leaf[p]).tobytes() for leaf in jax.tree.leaves(read))
             first_of.setdefault(key, p)
             todo.append((p, first_of[key]))
     unique = sorted(set(first for _, first in todo))

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .adaptive import _plain_ticks
 from .heatmaps import axis_label, is_log_spaced, number_text
 
 THETA = "observer.theta"
@@ -36,7 +37,7 @@ def recovery_figure(table, grid: list[str]):
     x, line, panels = recovery_axes(table, grid)
     panel_values = list(itertools.product(*(sorted(table[p].unique()) for p in panels))) or [()]
     figure, axes = plt.subplots(
-        2, len(panel_values), figsize=(4.2 * len(panel_values) + 0.8, 6.4), squeeze=False,
+        2, len(panel_values), figsize=(4.4 * len(panel_values) + 1.2, 7.0), squeeze=False,
         sharex=True, sharey="row",
     )  # fmt: skip
     lines = sorted(table[line].unique()) if line else [None]
@@ -49,7 +50,7 @@ def recovery_figure(table, grid: list[str]):
         for colour, value in zip(colours, lines):
             part = rows if line is None else rows[rows[line] == value]
             part = part.sort_values(x)
-            label = None if line is None else f"{axis_label(line)} = {number_text(value)}"
+            label = None if line is None else f"{line} = {number_text(value)}"
             share_axes.plot(part[x], part["recovery_share"], "o-", color=colour, label=label, ms=4)
             share_axes.fill_between(part[x], part["recovery_ci_low"], part["recovery_ci_high"],
                                     color=colour, alpha=0.15, lw=0)  # fmt: skip
@@ -64,15 +65,17 @@ def recovery_figure(table, grid: list[str]):
         for each in (share_axes, error_axes):
             if _numeric(table[x]) and is_log_spaced(table[x].unique()):
                 each.set_xscale("log")
+            _plain_ticks(each)
             each.grid(alpha=0.3)
-    axes[0, 0].set_ylabel("recovered share of the state-feedback\nsuccesses (95 % interval)")
-    axes[1, 0].set_ylabel("median recovery position error (m)\n[recovery_position_error]")
+    axes[0, 0].set_ylabel("share of the twin's successes\nrecovered (95 % interval)")
+    axes[1, 0].set_ylabel("median recovery\nposition error (m)")
     if line is not None:
         handles, labels = axes[0, 0].get_legend_handles_labels()
-        figure.legend(handles, labels, loc="lower center", ncols=min(len(lines), 5), fontsize=8,
+        figure.legend(handles, labels, loc="lower center", ncols=min(len(lines), 3), fontsize=8,
                       frameon=False)  # fmt: skip
     figure.suptitle("Output feedback against its state-feedback twin", fontsize=11)
-    figure.tight_layout(rect=(0, 0.06 if line else 0, 1, 0.97))
+    rows_of_legend = 0 if line is None else -(-len(lines) // 3)
+    figure.tight_layout(rect=(0, 0.035 * rows_of_legend, 1, 0.97))
     return figure
 
 

@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 
 import quadjax
-from quadjax.engine.certificates import local_certificate_table, local_not_applicable
+from quadjax.engine.certificates import (
+    certificate_spec,
+    local_certificate_table,
+    local_not_applicable,
+)
 from quadjax.engine.kernel import stacked_params
 from quadjax.simulation import floquet
 from quadjax.simulation.loop import simulate_batch_jit, simulate_jit
@@ -25,7 +29,7 @@ SLOWEST_POLE = -0.5
 @pytest.fixture(scope="module")
 def paper_point():
     study = quadjax.load_study(BASE)
-    spec = dataclasses.replace(study.variant_spec(0), precision=64)
+    spec = certificate_spec(study.variant_spec(0))
     params = jax.tree.map(lambda leaf: leaf[0], stacked_params(study))
     # the engine's program, as local_certificate_table runs it (settle 10 s): compiled once here
     batch = jax.tree.map(lambda leaf: leaf[None], params)
@@ -63,7 +67,7 @@ def test_the_spectral_radius_is_the_decay_of_a_noise_free_run(paper_point):
     rho = np.max(np.abs(np.linalg.eigvals(found.jacobian)))
     reference = np.asarray(found.state.X)
     X0 = reference + 1e-4 * np.r_[1, -1, 1, 0, 0, 0, 0, 0, 0.5, 0, 0, 0]
-    run = dataclasses.replace(spec, t_final=30.0, save_trajectory=True)
+    run = dataclasses.replace(spec, t_final=30.0, save_trajectory=True)  # 64 bits, noise off
     quiet = np.zeros_like(params.noise_std)
     start = eqx.tree_at(lambda p: (p.X0, p.X_hat0, p.noise_std, p.attitude_noise_std), params,
                         (X0, X0 + 1e-4, quiet, quiet))  # fmt: skip
@@ -107,3 +111,30 @@ def test_a_riccati_state_past_the_state_bound_is_not_a_divergence():
     P = np.asarray(result.trajectory["observer"].P_lateral)
     assert np.abs(P).max() > 1e6 and not result.metrics["diverged"]
     assert result.metrics["final_position_error"] < 1e-3
+
+
+def test_a_study_beside_its_twin_plots_its_recovery_and_certificate(tmp_path):
+    """End to end as a user runs it: a sweep with the twin, then quadjax plot --certificate."""
+    study = {**BASE, "n_seeds": 2, "seed": 5,  # the paper's poles: faster than BASE's
+             "axes": {**BASE["axes"], "initial_state.magnitude": [0.2, 1.0]},
+             "initial_state": {"weights": [1, 1, 1] + [0] * 9},
+             "scenario": {"sim": {"t_final": 1.0}, "metrics": {"transient": 0.5},
+                          "controller": {"state_feedback_twin": True}}}  # fmt: skip
+    ds = quadjax.sweep(study, out=tmp_path)
+    assert ds["twin_diverged"].dtype == bool and ds["twin_divergence_reason"].dtype == np.int8
+    assert ds["twin_divergence_reason"].attrs["flag_meanings"].startswith("none ")
+    assert ds["recovery_position_error"].attrs["units"] == "m"
+    assert ds["twin_ise_position"].attrs["units"] == ds["ise_position"].attrs["units"]
+    twin_cost = ds["twin_ise_position"].values  # the drawn plant offset reaches the twin too
+    assert np.isfinite(twin_cost).all() and not np.allclose(twin_cost[0, 0], twin_cost[0, 1])
+    made = quadjax.plot(tmp_path, certificate=True)
+    table = made["certificate"]
+    assert list(table.columns[:2]) == ["observer.theta", "initial_state.magnitude"]
+    # the offset is an initial condition: both cells share the certificate of Theta = 4
+    assert table["locally_stable"].all() and table["not_applicable"].eq("").all()
+    # the triple pole -2 of the paper's surfaces (a Jordan block: its eigenvalues split by ~1e-3)
+    np.testing.assert_allclose(table["decay_rate"], -2.0, rtol=2e-3)
+    assert (table["level_set_radius"] > 0).all()
+    assert (tmp_path / "certificate.csv").is_file() and (tmp_path / "recovery.csv").is_file()
+    assert (tmp_path / "figures" / "recovery.png").is_file()
+    assert "Local certificate" in made["report"].read_text()

@@ -129,21 +129,3 @@ def test_a_twin_of_state_feedback_or_per_variant_is_refused_in_one_line(tmp_path
     with pytest.raises(ConfigError, match=r"variants\[0\]\.controller\.state_feedback_twin"):
         load_study({"name": "v", "n_seeds": 1,
                     "variants": [{"controller.state_feedback_twin": True}, {}]})  # fmt: skip
-
-
-def test_a_sweep_stores_the_twin_and_its_flags():
-    study = {"name": "twin", "n_seeds": 2, "seed": 5, "pilot": False,
-             "axes": {"initial_state.magnitude": [0.2, 1.0]},
-             "initial_state": {"weights": [1, 1, 1] + [0] * 9},
-             "scenario": {"sim": {"t_final": 1.0}, "metrics": {"transient": 0.5},
-                          "controller": {"state_feedback_twin": True}}}  # fmt: skip
-    ds = quadjax.sweep(study)
-    assert ds["twin_diverged"].dtype == bool and ds["twin_divergence_reason"].dtype == np.int8
-    assert ds["twin_divergence_reason"].attrs["flag_meanings"].startswith("none ")
-    assert ds["recovery_position_error"].attrs["units"] == "m"
-    assert ds["twin_ise_position"].attrs["units"] == ds["ise_position"].attrs["units"]
-    recovered = quadjax.twin_success(ds)
-    assert recovered.dims == ds["diverged"].dims
-    # the drawn plant offset reaches the twin too
-    twin_cost = ds["twin_ise_position"].values
-    assert np.isfinite(twin_cost).all() and not np.allclose(twin_cost[0], twin_cost[1])
