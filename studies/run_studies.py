@@ -24,7 +24,8 @@ import quadjax
 ROOT = Path(__file__).resolve().parent.parent
 STUDIES = {
     # name: (plot options, evaluate Theorem 1)
-    # the local certificate (certificate.csv, marks on the heatmaps) where it applies
+    # every grid: the local certificate (certificate.csv, marks on the heatmaps; "not
+    # applicable" with its reason where it does not apply)
     "separation_region": (
         {"x": "observer.theta", "y": "initial_error.magnitude", "certificate": True},
         True,
@@ -38,15 +39,29 @@ STUDIES = {
         },
         True,
     ),
-    "gains_k_poles": ({"x": "controller.k_xi", "y": "controller.poles_xi"}, False),
+    "gains_k_poles": (
+        {"x": "controller.k_xi", "y": "controller.poles_xi", "certificate": True},
+        False,
+    ),
     "robustness_mismatch": (
-        {"x": "plant.m", "y": "disturbance.force_x", "where": {"plant.Ix": 0.0142}},
+        {
+            "x": "plant.m",
+            "y": "disturbance.force_x",
+            "where": {"plant.Ix": 0.0142},
+            "certificate": True,
+        },
         False,
     ),
     # variants: one heatmap per design (a figure never pools designs)
-    "compare_controllers": ({"x": "plant.m", "y": "disturbance.gust_intensity"}, False),
-    "compare_observers": ({"x": "observer.theta", "y": "sensor.noise_std"}, False),
-    "actuators": ({"x": "plant.motor_tau", "y": "plant.omega_max"}, False),
+    "compare_controllers": (
+        {"x": "plant.m", "y": "disturbance.gust_intensity", "certificate": True},
+        False,
+    ),
+    "compare_observers": (
+        {"x": "observer.theta", "y": "sensor.noise_std", "certificate": True},
+        False,
+    ),
+    "actuators": ({"x": "plant.motor_tau", "y": "plant.omega_max", "certificate": True}, False),
     # an adaptive map: its figures are every pair of its axes
     "region_4d": ({}, False),
     # the sensor rate (variants) against Theta, the certificate beside the empirical success

@@ -328,7 +328,11 @@ def simulate_batch(params: ClosedLoopParams, keys: PRNGKeyArray, spec: SimSpec) 
     A :class:`SimulationResult` whose ``metrics`` maps each metric name, ``diverged``,
     ``divergence_reason`` (an index into ``DIVERGENCE_REASONS``) and ``divergence_time`` to a
     ``(batch,)`` array; ``trajectory`` holds ``(batch, sample, ...)`` records when
-    ``spec.save_trajectory``.
+    ``spec.save_trajectory``. With ``spec.state_feedback_twin`` each trajectory runs beside its
+    state-feedback twin (:meth:`~quadjax.simulation.spec.SimSpec.twin_spec`, no observer): the
+    metrics add the twin's (``twin_*``) and the pair's
+    (:data:`~quadjax.simulation.metrics.PAIR_METRICS`), ``final_state`` is the
+    :class:`Twins` of the two, and the records add the twin's true state ``X_twin``.
 
     Pure. Each trajectory's result depends only on its own parameters and key, and is
     bit-reproducible for a given batch size. Across batch sizes it agrees to rounding: XLA
