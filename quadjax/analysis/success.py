@@ -154,17 +154,29 @@ def success(
     refined sweep, the seeds a cell does not have (``valid`` False) are False: divide by
     :func:`valid_mask` for rates.
     """
+    return _evaluated(
+        dataset, CRITERION_INPUTS, "", "success", criterion, thresholds,
+        "which the success criterion needs (open a sweep's or a run's results with "
+        "quadjax.open_results)",
+    )  # fmt: skip
+
+
+def _evaluated(dataset, names, prefix: str, name: str, criterion, thresholds, hint: str):
+    """The criterion (the dataset's, ``thresholds`` over it) on the variables ``prefix + n`` of
+    ``names``, masked by :func:`valid_mask`; without the estimation term when it is not among
+    ``names``. A missing variable is a :class:`~quadjax.config.files.ResultsError` ending in
+    ``hint``."""
     from ..config.files import ResultsError
 
-    missing = [name for name in (*CRITERION_INPUTS, NOISE_VARIABLE) if name not in dataset]
+    stored = [prefix + n for n in names]
+    missing = [n for n in (*stored, NOISE_VARIABLE) if n not in dataset]
     if missing:
-        raise ResultsError(
-            f"the dataset lacks {', '.join(missing)}, which the success criterion needs (open "
-            "a sweep's or a run's results with quadjax.open_results)"
-        )
+        raise ResultsError(f"the dataset lacks {', '.join(missing)}, {hint}")
     criterion = (criterion or criterion_of(dataset)).replace(**thresholds)
-    result = criterion.evaluate(dataset, dataset[NOISE_VARIABLE]) & valid_mask(dataset)
-    result.name = "success"
+    values = {n: dataset[prefix + n] for n in names}
+    estimation = "estimation_rms_position" in names
+    result = criterion.evaluate(values, dataset[NOISE_VARIABLE], estimation) & valid_mask(dataset)
+    result.name = name
     result.attrs = {"criterion": criterion.to_json()}
     return result
 
@@ -179,23 +191,11 @@ def twin_success(
     (its ``twin_*`` variables). With :func:`success`, the share of the state-feedback region
     that output feedback recovers is ``(success & twin_success).sum() / twin_success.sum()``.
     """
-    from ..config.files import ResultsError
     from ..simulation.metrics import TWIN_PREFIX
 
-    names = [TWIN_PREFIX + name for name in CRITERION_INPUTS if name != "estimation_rms_position"]
-    missing = [name for name in (*names, NOISE_VARIABLE) if name not in dataset]
-    if missing:
-        raise ResultsError(
-            f"the dataset lacks {', '.join(missing)}: run it with "
-            "controller.state_feedback_twin: true"
-        )
-    criterion = (criterion or criterion_of(dataset)).replace(**thresholds)
-    values = {name.removeprefix(TWIN_PREFIX): dataset[name] for name in names}
-    result = criterion.evaluate(values, dataset[NOISE_VARIABLE], estimation=False)
-    result = result & valid_mask(dataset)
-    result.name = "twin_success"
-    result.attrs = {"criterion": criterion.to_json()}
-    return result
+    names = [name for name in CRITERION_INPUTS if name != "estimation_rms_position"]
+    return _evaluated(dataset, names, TWIN_PREFIX, "twin_success", criterion, thresholds,
+                      "run it with controller.state_feedback_twin: true")  # fmt: skip
 
 
 def valid_mask(dataset: xr.Dataset) -> xr.DataArray:
