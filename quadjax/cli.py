@@ -379,6 +379,10 @@ def plot(
     typer.echo(f"report: {made['report']}")
 
 
+def _drawn_phrase(randomize) -> str:
+    return f"; drawn per seed: {', '.join(sorted(randomize))}" if randomize else ""
+
+
 @app.command()
 def validate(
     path: Annotated[Path, typer.Argument(help="Study, tuning or scenario YAML file.")],
@@ -399,6 +403,7 @@ def validate(
             typer.echo(
                 f"{path}: ok: tuning {spec.config.name!r}, {spec.gains.size} free values "
                 f"({', '.join(g.key for g in spec.gains.free)}), {' and '.join(spec.config.methods)}"
+                + _drawn_phrase(spec.config.randomize)
             )
         elif is_study and isinstance(data.get("adaptive"), dict):
             spec = load_study(path, set_ or [])
@@ -413,7 +418,7 @@ def validate(
             shape = " x ".join(f"{d.name}[{d.size}]" for d in spec.dimensions) or "1 point"
             typer.echo(
                 f"{path}: ok: study {spec.config.name!r}, {shape} x {spec.config.n_seeds} seeds "
-                f"= {spec.n_trajectories} trajectories"
+                f"= {spec.n_trajectories} trajectories" + _drawn_phrase(spec.config.randomize)
             )
             for label, keys in spec.unread_axes().items():
                 if keys and spec.n_variants > 1:

@@ -23,6 +23,7 @@ import jax
 import numpy as np
 import xarray as xr
 
+from ..config.randomize import DRAWN_PREFIX, drawn_attrs
 from ..model.plant import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, rotor_speeds_from_inputs
 from ..simulation.divergence import DIVERGENCE_CHECKS, DIVERGENCE_REASONS
 from ..simulation.metrics import (
@@ -76,6 +77,9 @@ def variable_attrs(name: str) -> dict:
             **attrs,
             "long_name": "state-feedback twin" + (f": {long_name}" if long_name else ""),
         }
+    drawn = drawn_attrs(name)
+    if drawn is not None:
+        return drawn
     pair = {m.name: m for m in PAIR_METRICS}
     if name in pair:
         return {"units": pair[name].unit, "long_name": pair[name].doc + " (NaN: either diverged)"}
@@ -218,6 +222,8 @@ def metric_reference() -> str:
             rows.append((name, unit, f"the state-feedback twin's {name.removeprefix(TWIN_PREFIX)}"))
         else:
             rows.append((name, unit, pair[name].doc + " (NaN: either diverged)"))
+    rows.append((f"{DRAWN_PREFIX}SECTION_KEY", "the key's", "with a randomize: section, the value "
+                 "each trajectory drew for the key SECTION.KEY (drawn_plant_m: plant.m)"))  # fmt: skip
     lines = ["| metric | unit | meaning |", "|---|---|---|"]
     for name, unit, meaning in rows:
         meaning = meaning.replace("|", "\\|")

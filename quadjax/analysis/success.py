@@ -98,19 +98,28 @@ class SuccessCriterion:
         ``estimation`` the estimation term does not apply (a state-feedback twin)."""
         if not estimation:
             values = {**values, "estimation_rms_position": 0.0 * values["position_rms_window"]}
+        terms = self.terms(values, noise_std)
         return (
-            ~values["diverged"].astype(bool)
-            & (
-                values["position_rms_window"]
-                <= self.position_tol + self.position_noise_factor * noise_std
-            )
-            & (values["yaw_rms_window"] <= self.yaw_tol + self.yaw_noise_factor * noise_std)
-            & (
-                values["estimation_rms_position"]
-                <= self.estimation_tol + self.estimation_noise_factor * noise_std
-            )
-            & (values["peak_tilt"] <= self.tilt_max)
+            terms["survived"]
+            & terms["position"]
+            & terms["yaw"]
+            & terms["estimation"]
+            & terms["tilt"]
         )
+
+    def terms(self, values, noise_std) -> dict:
+        """Each term of the criterion on its own, per trajectory: ``survived`` (no divergence),
+        ``position`` and ``yaw`` (RMS of the final window), ``estimation`` (RMS position
+        estimation error of the window) and ``tilt`` (peak tilt)."""
+        return {
+            "survived": ~values["diverged"].astype(bool),
+            "position": values["position_rms_window"]
+            <= self.position_tol + self.position_noise_factor * noise_std,
+            "yaw": values["yaw_rms_window"] <= self.yaw_tol + self.yaw_noise_factor * noise_std,
+            "estimation": values["estimation_rms_position"]
+            <= self.estimation_tol + self.estimation_noise_factor * noise_std,
+            "tilt": values["peak_tilt"] <= self.tilt_max,
+        }
 
 
 _WORDS = {"gt": "greater than", "ge": "at least", "lt": "less than", "le": "at most"}

@@ -198,7 +198,7 @@ def _describe_error(
         # A validator names its key relative to its section, or fully dotted from the top.
         if "." in ctx_error.key:
             return ctx_error.key, ctx_error.message
-        return ".".join([*loc, ctx_error.key]), ctx_error.message
+        return ".".join([*loc, *([ctx_error.key] if ctx_error.key else [])]), ctx_error.message
     key = ".".join(loc)
     if kind == "extra_forbidden":
         keys = valid_keys(model)

@@ -57,6 +57,7 @@ from .files import (
     shipped_config,
     validate_mapping,
 )
+from .randomize import Draw, DrawSpec, check_keys, check_support, flatten_randomize
 from .scenario import Scenario, static_keys, valid_scenario_keys
 
 INITIAL_ERROR_AXIS = "initial_error.magnitude"
@@ -170,6 +171,7 @@ class StudyConfig(_Strict):
     seed: Annotated[int, Field(ge=0)] = 0
     initial_error: InitialError | None = None
     initial_state: InitialState | None = None  # the plant's initial state drawn per seed
+    randomize: dict[str, DrawSpec] = {}  # plant, model and disturbance numbers drawn per seed
     metrics: list[str] | None = None  # kept metrics (default: all)
     keep_trajectories: Annotated[int, Field(ge=0)] = 0  # full trajectories of the first seeds
     refine: Refine | None = None  # adaptive seeds for undecided cells
@@ -183,7 +185,7 @@ class StudyConfig(_Strict):
     def _pilot_switch(cls, data):
         if isinstance(data, dict) and isinstance(data.get("pilot"), bool):
             data = {**data, "pilot": {"enabled": data["pilot"]}}
-        return data
+        return flatten_randomize(data)
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -198,6 +200,7 @@ class StudyConfig(_Strict):
             for name in self.metrics:
                 if name not in METRIC_UNITS:
                     raise InvalidKey("metrics", f"unknown metric {name!r}")
+        check_keys(self.randomize)
         box = self.adaptive.keys if self.adaptive is not None else []
         if (INITIAL_ERROR_AXIS in self.axes or INITIAL_ERROR_AXIS in box) and (
             self.initial_error is None
@@ -334,6 +337,11 @@ class Study:
     @property
     def n_trajectories(self) -> int:
         return self.n_points * self.config.n_seeds
+
+    @property
+    def draws(self) -> tuple[Draw, ...]:
+        """The ``randomize:`` section's draws, sorted by key (:mod:`quadjax.config.randomize`)."""
+        return check_keys(self.config.randomize)
 
     @property
     def has_twin(self) -> bool:
@@ -496,6 +504,13 @@ def load_study(study: str | Path | Mapping, overrides: list[str] = ()) -> Study:
                 ) from None
             raise _grid_point_error(exc, source, axis_keys) from None
         bounds.append(point_bounds)
+    draws = check_keys(config.randomize)
+    varied = axis_keys | {key for variant in variants or [] for key in variant}
+    for key in sorted({d.key for d in draws if not d.relative} & varied):
+        raise ConfigError(f"{source}: randomize.{key}: also an axis or a variant's key: draw it "
+                          "relative to the grid point's value (relative: true), or drop one")  # fmt: skip
+    for i, scenario in enumerate(scenarios):
+        check_support(draws, scenario, source, f" at grid point {i}" if len(scenarios) > 1 else "")
     study = Study(
         config=config,
         source=source,

@@ -20,7 +20,7 @@ from ..simulation.loop import simulate_batch
 from ..simulation.metrics import METRIC_UNITS
 from . import store
 from .kernel import outcome_names, stacked_params
-from .randomness import trajectory_setup
+from .randomness import drawn_values, trajectory_setup
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -185,11 +185,14 @@ def kept_trajectories(study: Study) -> xr.Dataset:
     names = [*outcome_names(study), *(n for n in METRIC_UNITS if n not in outcome_names(study))]
 
     def run(p, bounds, seed_index, spec):
-        result = simulate_batch(*jax.vmap(setup)(p, bounds, seed_index), spec)
+        drawn, keys = jax.vmap(setup)(p, bounds, seed_index)
+        result = simulate_batch(drawn, keys, spec)
         # only what the dataset stores: not the observer's own state (an EKF's P is 144 numbers)
         stored = {**TRAJECTORY_VARIABLES, **OPTIONAL_VARIABLES}
         records = {k: v for k, v in result.trajectory.items() if k in stored}
-        return records, {name: result.metrics[name] for name in names}
+        values = {**result.metrics, **drawn_values(drawn, study.draws)}
+        # the plant each trajectory flew (its drawn numbers): its rotor speeds are its own
+        return records, {name: values[name] for name in names}, drawn.plant
 
     per_variant = study.n_points // study.n_variants
     pieces = []
@@ -201,16 +204,17 @@ def kept_trajectories(study: Study) -> xr.Dataset:
         run_variant = jax.jit(run, static_argnames="spec")
         pieces.append(jax.device_get(run_variant(p, study.error_bounds[point], seed, spec=spec)))
     # a variable some variants do not record (the gust of a vehicle without drag) is left out
-    common = set.intersection(*(set(records) for records, _ in pieces))
-    pieces = [({k: v for k, v in records.items() if k in common}, out) for records, out in pieces]
-    records, outcomes = jax.tree.map(lambda *parts: np.concatenate(parts), *pieces)
+    common = set.intersection(*(set(records) for records, _, _ in pieces))
+    pieces = [({k: v for k, v in records.items() if k in common}, out, plant)
+              for records, out, plant in pieces]  # fmt: skip
+    records, outcomes, plants = jax.tree.map(lambda *parts: np.concatenate(parts), *pieces)
     point = np.repeat(np.arange(study.n_points), keep)
     point_params = jax.tree.map(lambda leaf: leaf[point], params)
     outcomes[NOISE_VARIABLE] = np.asarray(point_params.noise_std)
     return trajectory_dataset(
         records,
         outcomes,
-        point_params.plant,
+        plants,
         spec.rate_hz,
         batch_dims={**{d.name: d.size for d in study.dimensions}, "seed": keep},
         batch_coords={"seed": np.arange(keep), **grid_coords(study)},

@@ -114,6 +114,7 @@ def exported_kernel(study: Study, example_args: tuple, variant: int = 0) -> Call
         outcome_names(study),
         weights,
         *([state_weights] if state_weights is not None else []),  # older kept kernels stay valid
+        *([study.draws] if study.draws else []),
         config.seed,
         sub_batch_size(),
     )

@@ -13,13 +13,14 @@ import jax
 import numpy as np
 
 from ..analysis.success import CRITERION_INPUTS
+from ..config.randomize import drawn_name
 from ..config.study import Study
 from ..simulation.adjoint import floats_as
 from ..simulation.loop import SimulationResult, simulate_batch
 from ..simulation.metrics import SURVIVAL_METRICS, twin_variables
 from ..simulation.spec import ClosedLoopParams
 from .batching import in_sub_batches
-from .randomness import trajectory_setup
+from .randomness import drawn_values, trajectory_setup
 
 FLAG_VARIABLES = ("diverged", "divergence_reason", "divergence_time")
 
@@ -27,10 +28,12 @@ FLAG_VARIABLES = ("diverged", "divergence_reason", "divergence_time")
 def outcome_names(study: Study) -> list[str]:
     """What the kernel returns per trajectory: the study's metrics, what the success criterion
     needs, the survival metrics (finite for diverged runs), the divergence flags, and with the
-    state-feedback twin its variables (:func:`~quadjax.simulation.metrics.twin_variables`)."""
+    state-feedback twin its variables (:func:`~quadjax.simulation.metrics.twin_variables`), and
+    with a ``randomize:`` section each trajectory's drawn values (``drawn_plant_m``)."""
     names = list(study.metric_names)
     twin = twin_variables() if study.has_twin else {}
-    for name in (*CRITERION_INPUTS, *SURVIVAL_METRICS, *FLAG_VARIABLES, *twin):
+    drawn = [drawn_name(d.key) for d in study.draws]
+    for name in (*CRITERION_INPUTS, *SURVIVAL_METRICS, *FLAG_VARIABLES, *twin, *drawn):
         if name not in names:
             names.append(name)
     return names
@@ -61,10 +64,13 @@ def make_kernel(
     setup = trajectory_setup(study)
     if outputs is None:
 
+        draws = study.draws
+
         def outputs(result, params):
             # stored in JAX's default float whatever the precision: variants of one study at
             # different precisions share one store
-            return {name: floats_as(result.metrics[name], float) for name in names}
+            values = {**result.metrics, **drawn_values(params, draws)}
+            return {name: floats_as(values[name], float) for name in names}
 
     def kernel(params: ClosedLoopParams, error_bounds, seed_index):
         params, keys = jax.vmap(setup)(params, error_bounds, seed_index)

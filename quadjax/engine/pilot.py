@@ -289,6 +289,9 @@ def candidates(study: Study, variant: int) -> list[Numerics]:
                 steps.append(dt)
     if spec.actuators.has_rotor_states:
         taus = [study.scenarios[p].plant.motor_tau for p in study.variant_points(variant)]
+        for draw in study.draws:  # a drawn time constant's smallest value
+            if draw.key == "plant.motor_tau":
+                taus = [draw.absolute_support(tau)[0] for tau in taus]
         steps = [dt for dt in steps if dt <= min(taus)]
     precisions = [reference.precision]
     if "sim.precision" not in fixed:

@@ -1,11 +1,13 @@
 """A trajectory's randomness: it depends only on (study seed, seed index).
 
-Seed index s sees the same noise, the same initial-error draw and the same initial plant offset
-at every grid point (common random numbers), whatever the chunking, devices or processes.
+Seed index s sees the same noise, the same initial-error draw, the same initial plant offset and
+the same drawn plant (``randomize:``) at every grid point (common random numbers), whatever the
+chunking, devices or processes.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import equinox as eqx
@@ -13,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..config.randomize import Draw, drawn_name
 from ..config.study import Study
 from ..model.linalg import dot
 from ..settings import DRAW_DTYPE
@@ -21,10 +24,58 @@ from ..simulation.spec import ClosedLoopParams
 # The plant's initial offset is drawn from its own stream, folded from the trajectory's key, so
 # that the noise and initial-error draws of every existing study stay what they were.
 STATE_STREAM = 0x57A7E
+# Drawn parameters (``randomize:``) come from a third stream, one sub-stream per key.
+PARAMETER_STREAM = 0x9A2A
+
+
+def draw_parameters(params: ClosedLoopParams, key, draws: tuple[Draw, ...]) -> ClosedLoopParams:
+    """``params`` with each key of ``draws`` (:mod:`quadjax.config.randomize`) drawn from the
+    trajectory's ``key``: uniform, or normal / log-normal truncated to the draw's bounds by
+    inverse-CDF sampling. A relative draw multiplies the grid point's value."""
+    stream = jax.random.fold_in(key, PARAMETER_STREAM)
+    for draw in draws:
+        u_key = jax.random.fold_in(stream, draw.stream)
+        if draw.kind == "uniform":
+            value = draw.a + (draw.b - draw.a) * jax.random.uniform(u_key, (), DRAW_DTYPE)
+        else:
+            center = math.log(draw.a) if draw.kind == "lognormal" else draw.a
+            edges = [math.log(e) if draw.kind == "lognormal" and e > 0 else e
+                     for e in (draw.low, draw.high)]  # fmt: skip
+            z_low, z_high = ((e - center) / draw.b for e in edges)
+            z = _truncated_standard_normal(u_key, z_low, z_high)
+            value = center + draw.b * z
+            if draw.kind == "lognormal":
+                value = jnp.exp(value)
+            value = jnp.clip(value, draw.low, draw.high)  # the inverse CDF's rounding
+        group = getattr(params, draw.section)
+        nominal = getattr(group, draw.name)
+        value = value.astype(nominal.dtype)
+        params = eqx.tree_at(
+            lambda p, d=draw: getattr(getattr(p, d.section), d.name),
+            params,
+            nominal * value if draw.relative else value,
+        )
+    return params
+
+
+def _truncated_standard_normal(key, low: float, high: float):
+    """A standard normal draw in [low, high], either end possibly infinite. jax's sampler maps
+    a uniform in [erf(low), erf(high)) through erf^-1: the closed lower end gives -inf at
+    erf(-inf) = -1, so an unbounded lower end is drawn as the negative of a bounded upper one."""
+    if math.isinf(low) and math.isinf(high):
+        return jax.random.normal(key, (), DRAW_DTYPE)
+    if math.isinf(low):
+        return -jax.random.truncated_normal(key, -high, -low, (), DRAW_DTYPE)
+    return jax.random.truncated_normal(key, low, high, (), DRAW_DTYPE)
+
+
+def drawn_values(params: ClosedLoopParams, draws: tuple[Draw, ...]) -> dict:
+    """The drawn values of one trajectory or a batch, by stored name (``drawn_plant_m``)."""
+    return {drawn_name(d.key): getattr(getattr(params, d.section), d.name) for d in draws}
 
 
 def draw_trajectory(params: ClosedLoopParams, error_bounds, seed_index, study_key, weights,
-                    randomize_error: bool, state_weights=None):  # fmt: skip
+                    randomize_error: bool, state_weights=None, draws=()):  # fmt: skip
     """``(params, noise_key)`` of trajectory ``seed_index`` of the stream ``study_key``.
 
     With ``state_weights`` (an ``initial_state`` section), the plant starts offset from the
@@ -38,6 +89,8 @@ def draw_trajectory(params: ClosedLoopParams, error_bounds, seed_index, study_ke
     key = jax.random.fold_in(study_key, seed_index)
     noise_key, direction_key, magnitude_key = jax.random.split(key, 3)
     dtype = params.X0.dtype
+    if draws:
+        params = draw_parameters(params, key, draws)
     if state_weights is not None:
         offset = _sphere_draw(jax.random.fold_in(key, STATE_STREAM), error_bounds[2:4],
                               state_weights, dtype)  # fmt: skip
@@ -78,17 +131,17 @@ def trajectory_setup(study: Study) -> Callable:
     """``setup(params, error_bounds, seed_index) -> (params, noise_key)`` of one trajectory.
 
     Its randomness comes only from (study seed, seed index): the noise key, with
-    ``initial_error`` the initial estimate error and with ``initial_state`` the plant's initial
-    offset (:func:`draw_trajectory`; ``error_bounds`` then has four columns: the two ranges).
+    ``initial_error`` the initial estimate error, with ``initial_state`` the plant's initial
+    offset and with ``randomize`` the drawn parameters (:func:`draw_trajectory`; ``error_bounds`` then has four columns: the two ranges).
     """
     randomize_error = study.config.initial_error is not None
     weights = initial_error_weights(study)
     state_weights = initial_state_weights(study)
     study_key = jax.random.key(study.config.seed)
+    draws = study.draws
 
     def setup(params: ClosedLoopParams, error_bounds, seed_index):
-        return draw_trajectory(
-            params, error_bounds, seed_index, study_key, weights, randomize_error, state_weights
-        )
+        return draw_trajectory(params, error_bounds, seed_index, study_key, weights,
+                               randomize_error, state_weights, draws)  # fmt: skip
 
     return setup

@@ -289,6 +289,16 @@ def clip_squared_speeds(omega_sq: Float[Array, "4"], plant: QuadrotorParams):
     return clipped, jnp.any((omega_sq < low) | (omega_sq > high), axis=0)
 
 
+def squared_speed_excess(omega_sq: Float[Array, "4"], plant: QuadrotorParams):
+    r"""$\sum_i [\max(\omega_i^2 - \omega_{max}^2, 0) + \max(\omega_{min}^2 - \omega_i^2, 0)]
+    / \omega_{max}^2$: how far squared speeds ``omega_sq`` (rotors in the first axis) lie beyond
+    the plant's limits, in units of $\omega_{max}^2$. Zero inside the limits, growing linearly
+    outside: unlike the indicator of a limit, its derivative pushes a command back inside."""
+    low, high = plant.omega_min**2, plant.omega_max**2
+    beyond = jnp.maximum(omega_sq - high, 0.0) + jnp.maximum(low - omega_sq, 0.0)
+    return jnp.sum(beyond, axis=0) / high
+
+
 def commanded_squared_speeds(u, plant: QuadrotorParams, model: QuadrotorParams):
     r"""The squared rotor speeds a command $u$ gets: the flight computer allocates it with the
     mixer it believes in, $M_{model}^{-1} u$ (:func:`squared_speeds_from_inputs`), and the
@@ -338,6 +348,10 @@ class AbstractActuators(eqx.Module):
         """Whether the command ``u`` puts some rotor at a speed limit."""
         return jnp.zeros(jnp.shape(u)[1:], bool)
 
+    def saturation_excess(self, u, plant, model):
+        """How far the command ``u`` asks beyond the speed limits (0 for unlimited rotors)."""
+        return jnp.zeros(jnp.shape(u)[1:], jnp.result_type(u))
+
 
 class IdealActuators(AbstractActuators):
     """The paper's vehicle: $u$ is delivered at once and without limit."""
@@ -359,6 +373,9 @@ class LimitedActuators(AbstractActuators):
 
     def saturated(self, u, plant, model):
         return commanded_squared_speeds(u, plant, model)[1]
+
+    def saturation_excess(self, u, plant, model):
+        return squared_speed_excess(squared_speeds_from_inputs(u, model), plant)
 
 
 class LaggedActuators(AbstractActuators):
@@ -382,6 +399,9 @@ class LaggedActuators(AbstractActuators):
 
     def saturated(self, u, plant, model):
         return commanded_squared_speeds(u, plant, model)[1]
+
+    def saturation_excess(self, u, plant, model):
+        return squared_speed_excess(squared_speeds_from_inputs(u, model), plant)
 
 
 class AbstractAerodynamics(eqx.Module):

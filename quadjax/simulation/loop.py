@@ -252,6 +252,7 @@ def sample_step(carry: LoopCarry, t, noise_k, params: ClosedLoopParams, state0, 
         t=t, X=safe_state.X, X_hat=X_hat, u=out.u,
         xi_ref=xi_ref[0], psi_ref=psi_ref[0], hover_thrust=params.model.m * params.model.g,
         saturated=saturated,
+        saturation_excess=spec.actuators.saturation_excess(out.u, params.plant, params.model),
     )  # fmt: skip
     new_acc = metrics_lib.update(carry.metrics, sample, params.metrics, spec.period)
     carry = LoopCarry(

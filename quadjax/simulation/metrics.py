@@ -60,6 +60,7 @@ class Sample(eqx.Module):
     psi_ref: Float[Array, ""]
     hover_thrust: Float[Array, ""]
     saturated: Bool[Array, ""]  # the command puts some rotor at a speed limit
+    saturation_excess: Float[Array, ""]  # squared speeds asked beyond the limits / omega_max^2
 
 
 def wrap_angle(angle):
@@ -101,6 +102,8 @@ class Reduction:
 SUM = Reduction("sum", 0.0, lambda total, term, t, w, period: total + term)
 INTEGRAL = Reduction("integral", 0.0, lambda total, term, t, w, period: total + period * term)
 WINDOW_SUM = Reduction("window sum", 0.0, lambda total, term, t, w, period: total + w * term)
+WINDOW_INTEGRAL = Reduction("window integral", 0.0,
+                            lambda total, term, t, w, period: total + period * w * term)  # fmt: skip
 PEAK = Reduction("peak", 0.0, lambda total, term, t, w, period: jnp.maximum(total, term))
 TROUGH = Reduction("trough", math.inf, lambda total, term, t, w, period: jnp.minimum(total, term))
 LAST = Reduction("last", 0.0, lambda total, term, t, w, period: term)
@@ -174,6 +177,9 @@ METRICS = (
            INTEGRAL, lambda q, s: q.position_error**2, cost_term=True, swept_survived=True),
     Metric("ise_yaw", "rad^2 s", "integral of the squared yaw error",
            INTEGRAL, lambda q, s: q.yaw_error**2, stored=False, cost_term=True),
+    Metric("ise_position_window", "m^2 s", "integral of the squared position error norm over "
+           "the final window (what the success criterion's RMS reads)", WINDOW_INTEGRAL,
+           lambda q, s: q.position_error**2, stored=False, cost_term=True),
     Metric("settling_time_position", "s", "time after which the position error stays in "
            "metrics.position_band", LAST_TIME, lambda q, s: q.position_error > s.position_band,
            _settling),
@@ -193,11 +199,11 @@ METRICS = (
     Metric("peak_tilt", "rad", "largest |phi| or |theta|",
            PEAK, lambda q, s: jnp.max(jnp.abs(q.sample.X[6:8]))),
     Metric("peak_thrust", "N", "largest commanded thrust",
-           PEAK, lambda q, s: q.sample.u[0]),
+           PEAK, lambda q, s: q.sample.u[0], cost_term=True),
     Metric("min_thrust", "N", "smallest commanded thrust",
            TROUGH, lambda q, s: q.sample.u[0]),
     Metric("peak_torque", "N m", "largest commanded torque component",
-           PEAK, lambda q, s: jnp.max(jnp.abs(q.sample.u[1:]))),
+           PEAK, lambda q, s: jnp.max(jnp.abs(q.sample.u[1:])), cost_term=True),
     Metric("control_effort", "N^2 s (thrust about hover) + (N m)^2 s", "integral of the squared "
            "thrust about hover plus the squared torques", INTEGRAL,
            lambda q, s: (q.sample.u[0] - q.sample.hover_thrust) ** 2 + dot(q.sample.u[1:], q.sample.u[1:]),
@@ -210,6 +216,14 @@ METRICS = (
            "limit (0 with ideal actuators)", SUM,
            lambda q, s: q.sample.saturated.astype(q.position_error.dtype), _share_of_samples,
            finite=True),
+    Metric("saturation_time", "s", "time during which the command put a rotor at a speed limit "
+           "(0 with ideal actuators)", INTEGRAL,
+           lambda q, s: q.sample.saturated.astype(q.position_error.dtype),
+           stored=False, cost_term=True),
+    Metric("saturation_excess", "s (squared rotor speed beyond a limit / omega_max^2)",
+           "integral of the squared rotor speeds the command asks beyond the limits, over "
+           "omega_max^2: saturation_time's differentiable counterpart", INTEGRAL,
+           lambda q, s: q.sample.saturation_excess, stored=False, cost_term=True),
 )  # fmt: skip
 """Every metric, in the order runs and sweeps store them."""
 

@@ -44,6 +44,7 @@ from ..config.files import (
     read_yaml,
     validate_mapping,
 )
+from ..config.randomize import DrawSpec, check_keys, check_support, flatten_randomize
 from ..config.scenario import Scenario
 from ..config.study import InitialError, Study, StudyConfig, _magnitude_bounds, base_scenario
 from ..simulation.metrics import COST_TERMS
@@ -157,6 +158,7 @@ class TuneConfig(_Strict):
     base: str | None = None
     scenario: dict[str, Any] = {}
     initial_error: InitialError | None = None
+    randomize: dict[str, DrawSpec] = {}  # plants drawn per seed (quadjax.config.randomize)
     free: dict[str, Pair] = {}
     start: dict[str, float | list[float]] = {}
     objective: Objective = Objective()
@@ -176,8 +178,14 @@ class TuneConfig(_Strict):
     # optimiser steps in a row whose value or gradient is not finite before the tuning stops
     nonfinite_limit: Annotated[int, Field(ge=1)] = 10
 
+    @model_validator(mode="before")
+    @classmethod
+    def _dotted_randomize(cls, data):
+        return flatten_randomize(data)
+
     @model_validator(mode="after")
     def _consistent(self):
+        check_keys(self.randomize)
         if self.baseline == self.method:
             raise InvalidKey("baseline", f"the baseline must differ from method ({self.method})")
         if "adam" in self.methods and self.steps == 0:
@@ -221,6 +229,7 @@ class Tuning:
             n_seeds=stream.n_seeds,
             seed=stream.seed,
             initial_error=self.config.initial_error,
+            randomize=self.config.randomize,
         )
         bounds = np.asarray([_magnitude_bounds(self.config.initial_error)], dtype=float)
         return Study(config, self.source, self.base, [], [self.scenario], bounds)
@@ -297,6 +306,7 @@ def load_tuning(tuning: str | Path | Mapping, overrides: list[str] = ()) -> Tuni
                 f"{source}: {where}.{gain.key}: the starting value {value.tolist()} is outside "
                 f"the bounds [{gain.low:g}, {gain.high:g}]"
             )
+    check_support(check_keys(config.randomize), scenario, source)
     if "cmaes" in config.methods:
         population = config.cmaes.population or 4 + int(3 * np.log(gains.size))  # CMA-ES' default
         generation = population * config.train.n_seeds

@@ -33,15 +33,28 @@ POLE_KEYS = {"controller.poles_xi": 3, "controller.pole_psi": 1}
 GAIN_SECTIONS = ("observer", "controller")
 
 
-def tunable_keys() -> list[str]:
-    """Every key that may be free: positive observer and controller gains, and the poles."""
-    keys = [
+def _signed_keys(bound: str) -> list[str]:
+    return [
         f"{section}.{key}"
         for section in GAIN_SECTIONS
         for key, (_, _, declared) in section_settings(section).items()
-        if declared.bounds.get("gt") == 0 and declared.yaml_type is float
+        if declared.bounds.get(bound) == 0 and declared.yaml_type is float
     ]
-    return [*keys, *POLE_KEYS]
+
+
+def negative_keys() -> list[str]:
+    """The free keys whose values are negative: the poles of the sliding dynamics (and the
+    integral surface's added poles)."""
+    return [*_signed_keys("lt"), *POLE_KEYS]
+
+
+def tunable_keys() -> list[str]:
+    """Every key that may be free: positive observer and controller gains, and the poles."""
+    return [*_signed_keys("gt"), *negative_keys()]
+
+
+BOUND_MARGIN = 0.01
+"""A tuned gain within this fraction of a bound's value of that bound is flagged as at it."""
 
 
 @dataclass(frozen=True)
@@ -81,9 +94,10 @@ def parse_free(free: Mapping[str, list[float]], source: str) -> tuple[FreeGain, 
         low, high = (float(b) for b in bounds)
         if not low < high:
             raise ConfigError(f"{where}: expected [low, high] with low < high, got {bounds}")
-        if key in POLE_KEYS and not high < 0:
+        negative = key in negative_keys()
+        if negative and not high < 0:
             raise ConfigError(f"{where}: poles must be negative: both bounds below 0")
-        if key not in POLE_KEYS and not low > 0:
+        if not negative and not low > 0:
             raise ConfigError(f"{where}: this gain is positive: both bounds above 0")
         gains.append(FreeGain(key, low, high, POLE_KEYS.get(key, 1)))
     if not gains:
@@ -146,6 +160,19 @@ class GainMap:
                     lambda p, s=section, n=name: getattr(getattr(p, s), n), params, value[0]
                 )
         return params
+
+    def at_bounds(self, values: Mapping[str, object], within: float = BOUND_MARGIN) -> list[str]:
+        """One phrase per gain (entry) of ``values`` within ``within`` of a bound, measured
+        in the gain's own units relative to that bound: ``|value - bound| <= within |bound|``."""
+        out = []
+        for g in self.free:
+            entries = np.broadcast_to(np.asarray(values[g.key], float), (g.size,))
+            for i, v in enumerate(entries):
+                label = g.key if g.size == 1 else f"{g.key}[{i}]"
+                for side, bound in (("lower", g.low), ("upper", g.high)):
+                    if abs(v - bound) <= within * abs(bound):
+                        out.append(f"{label} = {v:.4g} is at its {side} bound {bound:g}")
+        return out
 
     def scenario_changes(self, z) -> dict[str, object]:
         """Dotted scenario keys -> plain values for ``z`` (for ``Scenario.replace``)."""

@@ -49,7 +49,7 @@ from ..analysis.success import CRITERION_INPUTS
 from ..config.study import Study
 from ..engine.batching import in_sub_batches, over_devices, sub_batch_size
 from ..engine.compile import kept_module
-from ..engine.randomness import draw_trajectory, initial_error_weights
+from ..engine.randomness import draw_trajectory, drawn_values, initial_error_weights
 from ..model.controller import Saturation, Sign, Tanh
 from ..simulation.adjoint import AbstractAdjoint, KeepStageInputs, RecomputePeriods
 from ..simulation.loop import simulate_batch
@@ -122,6 +122,7 @@ class Stream(eqx.Module):
     error_weights: jax.Array  # (12,)
     key: jax.Array  # the stream's key (its seed), as raw key data (uint32)
     randomize_error: bool = eqx.field(static=True)
+    draws: tuple = eqx.field(static=True, default=())  # the randomize: section's draws
 
     @classmethod
     def of(cls, study: Study) -> Stream:
@@ -131,6 +132,7 @@ class Stream(eqx.Module):
             error_weights=jnp.asarray(initial_error_weights(study), float),
             key=jax.random.key_data(jax.random.key(study.config.seed)),
             randomize_error=study.config.initial_error is not None,
+            draws=study.draws,
         )
 
 
@@ -145,7 +147,7 @@ def trajectory_cost(metrics: dict, cost: Cost, t_final: float):
 
 def _outcomes(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost: Cost, smooth):
     """One trajectory per row of ``z`` (n, size) with its seed index, split over the devices and
-    run in sub-batches: ``{name: (n,)}`` of :data:`OUTCOMES`."""
+    run in sub-batches: ``{name: (n,)}`` of :data:`OUTCOMES` and the drawn parameters."""
     params0 = stream.params
     if smooth and needs_smoothing(spec):
         k0 = jnp.minimum(params0.controller.k0, cost.k0_max)
@@ -160,10 +162,11 @@ def _outcomes(z, seed_index, stream: Stream, gains: GainMap, spec: SimSpec, cost
                 p, stream.error_bounds, i, jax.random.wrap_key_data(stream.key),
                 stream.error_weights,
                 stream.randomize_error,
+                draws=stream.draws,
             )
         )(params, seed_index)  # fmt: skip
         metrics = simulate_batch(params, keys, spec).metrics
-        return {name: metrics[name] for name in OUTCOMES}
+        return {**{name: metrics[name] for name in OUTCOMES}, **drawn_values(params, stream.draws)}
 
     return over_devices(in_sub_batches(outcomes))(z, seed_index)
 

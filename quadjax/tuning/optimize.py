@@ -26,8 +26,11 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 
 from ..analysis.cells import clopper_pearson
+from ..analysis.success import CRITERION_INPUTS
+from ..config.randomize import DRAWN_PREFIX
 from .config import Tuning, resolved_yaml
 from .objective import (
     ADJOINTS,
@@ -124,12 +127,28 @@ class HeldOut:
         return self.summary(z)["cost"]
 
     def summary(self, z) -> dict:
+        return self.evaluated(z)[0]
+
+    def evaluated(self, z) -> tuple[dict, dict]:
+        """``(summary, per_trajectory)``: the stream's risk measure, rates and intervals, and
+        each trajectory's seed, cost, success, divergence, the metrics the success criterion
+        reads and the drawn parameters."""
         rows = np.broadcast_to(np.asarray(z), (self.seeds.size, len(z)))
         costs, outcomes = jax.device_get(
             self.evaluate(jnp.asarray(rows), jnp.asarray(self.seeds), self.stream)
         )
         ok = np.asarray(self.criterion.evaluate(outcomes, self.noise_std))
         low, high = clopper_pearson(ok.sum(), ok.size)
+        per_trajectory = {
+            "seed": self.seeds,
+            "cost": np.asarray(costs),
+            "success": ok,
+            "diverged": np.asarray(outcomes["diverged"]),
+            **{name: np.asarray(outcomes[name]) for name in CRITERION_INPUTS if name != "diverged"},
+            **{
+                name: np.asarray(v) for name, v in outcomes.items() if name.startswith(DRAWN_PREFIX)
+            },
+        }
         return {
             "cost": float(aggregate(jnp.asarray(costs), self.static["cost"].risk)),
             "mean_cost": float(np.mean(costs)),
@@ -138,8 +157,14 @@ class HeldOut:
             "success_ci_low": float(low),
             "success_ci_high": float(high),
             "divergence_rate": float(np.mean(outcomes["diverged"])),
+            # the share meeting each term of the criterion on its own (NaN metrics: not met)
+            **{
+                f"{term}_rate": float(np.mean(np.asarray(met)))
+                for term, met in self.criterion.terms(outcomes, self.noise_std).items()
+                if term != "survived"
+            },  # fmt: skip
             "n": int(ok.size),
-        }
+        }, per_trajectory
 
 
 def _gain_columns(tuning: Tuning, values) -> dict[str, float]:
@@ -200,6 +225,7 @@ class Session:
         """Evaluate ``run.z`` on the validation seeds into ``row``; False: stop early."""
         cost = self.validation.cost(run.z)
         row["validation_cost"] = cost
+        row["seconds"] = self._elapsed(run)  # when the validation cost is known
         if cost < run.best_validation:
             run.best_validation, run.best_z, run.best_step = cost, np.array(run.z), run.step
             run.evaluations_since_best = 0
@@ -246,7 +272,7 @@ class Session:
         )
         steps = config.steps
         bar = self._bar("adam", steps * self.n, run.trajectories)
-        started = time.perf_counter()
+        started = self._segment = time.perf_counter()
         keep_going = self._first_row(run)
         while keep_going and run.step < steps:
             # history[-1] is the row of the current point: its training cost and gradient.
@@ -300,7 +326,8 @@ class Session:
     def _save_progress(self, run: MethodRun, started: float) -> float:
         run.wall_s += time.perf_counter() - started
         self.save(run)
-        return time.perf_counter()
+        self._segment = time.perf_counter()
+        return self._segment
 
     def _finish(self, run: MethodRun, keep_going: bool, started: float) -> MethodRun:
         run.stopped_early = not keep_going
@@ -319,8 +346,13 @@ class Session:
             "validation_cost": None,
             "gradient_norm": None,
             "skipped": False,
+            "seconds": self._elapsed(run),
             **_gain_columns(self.tuning, run.z),
         }
+
+    def _elapsed(self, run: MethodRun) -> float:
+        """The method's wall time so far, over resumed runs, validations included."""
+        return run.wall_s + time.perf_counter() - getattr(self, "_segment", time.perf_counter())
 
     # -- CMA-ES ------------------------------------------------------------------------------
     def run_cmaes(self) -> MethodRun:
@@ -343,7 +375,7 @@ class Session:
         population = es.popsize
         generation_cost = population * self.n
         bar = self._bar("cmaes", budget, run.trajectories)
-        started = time.perf_counter()
+        started = self._segment = time.perf_counter()
         keep_going = self._first_row(run)
         while keep_going and run.trajectories + generation_cost <= budget:
             # Every candidate of a generation sees the same minibatch (common random numbers).
@@ -403,7 +435,8 @@ def tune(
     tuning: Tuning, out: Path, force: bool = False, progress: bool | None = None
 ) -> TuneResult:
     """Run a tuning file's methods into ``out`` (resuming from checkpoints) and write
-    ``tuned.yaml``, ``history.csv``, ``heldout.csv`` and ``report.html``."""
+    ``tuned.yaml``, ``history.csv``, ``heldout.csv``, ``test_trajectories.csv`` and
+    ``report.html``."""
     from .report import write_outputs
 
     out = Path(out)
@@ -418,9 +451,10 @@ def tune(
         "start": tuning.start_values(),
         **{f"tuned ({m})": tuning.gains.values(jnp.asarray(runs[m].best_z)) for m in runs},
     }
-    table = []
+    table, trajectories = [], []
     for label, values in gain_sets.items():
-        z = tuning.gains.coordinates(values)
-        table.append({"gains": label, **test.summary(z), **_gain_columns(tuning, values)})
-    files = write_outputs(tuning, out, runs, table)
+        summary, per_trajectory = test.evaluated(tuning.gains.coordinates(values))
+        table.append({"gains": label, **summary, **_gain_columns(tuning, values)})
+        trajectories.append(pd.DataFrame({"gains": label, **per_trajectory}))
+    files = write_outputs(tuning, out, runs, table, pd.concat(trajectories, ignore_index=True))
     return TuneResult(tuning=tuning, out=out, runs=runs, table=table, files=files)

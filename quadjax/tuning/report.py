@@ -19,6 +19,10 @@ HELD_OUT_COLUMNS = {
     "success_ci_low": "95% interval low",
     "success_ci_high": "95% interval high",
     "divergence_rate": "divergence rate",
+    "position_rate": "position term met",
+    "yaw_rate": "yaw term met",
+    "estimation_rate": "estimation term met",
+    "tilt_rate": "tilt term met",
     "n": "trajectories",
 }
 
@@ -74,38 +78,66 @@ def plot_learning_curves(history: pd.DataFrame, path: Path, cost_label: str) -> 
     return path
 
 
-def trajectories_to_reach(history: pd.DataFrame, method: str, target: float) -> int | None:
-    """Training trajectories ``method`` needed for a validation cost at or below ``target``."""
+def first_reaching(history: pd.DataFrame, method: str, target: float) -> pd.Series | None:
+    """The first validated row of ``method`` with a validation cost at or below ``target``."""
     rows = history[(history["method"] == method)].dropna(subset=["validation_cost"])
     reached = rows[rows["validation_cost"] <= target]
-    return None if reached.empty else int(reached["trajectories"].iloc[0])
+    return None if reached.empty else reached.iloc[0]
 
 
 def race_sentence(history: pd.DataFrame, runs: dict) -> str:
-    """How many trajectories each method needed to reach the other's final validation cost."""
+    """How many trajectories, and how many seconds, each method needed to reach CMA-ES's best
+    validation cost (the seconds are the history's: each method's wall time when that
+    validation cost was known, validations included)."""
     if set(runs) != {"adam", "cmaes"}:
         return ""
     target = runs["cmaes"].best_validation
-    adam = trajectories_to_reach(history, "adam", target)
-    cmaes = trajectories_to_reach(history, "cmaes", target)
+    adam = first_reaching(history, "adam", target)
+    cmaes = first_reaching(history, "cmaes", target)
     if adam is None:
         return (
             f"The gradient method never reached CMA-ES's best validation cost ({target:.4g}); "
             f"its own best is {runs['adam'].best_validation:.4g}."
         )
-    ratio = f"{cmaes / adam:.1f}x fewer" if adam else "no"
-    per_trajectory = {m: runs[m].wall_s / max(runs[m].trajectories, 1) for m in runs}
-    return (
-        f"CMA-ES's best validation cost, {target:.4g}, took it {cmaes} training trajectories; "
-        f"the gradient method reached it after {adam} ({ratio} trajectories). Counted in time "
-        f"rather than trajectories (a gradient trajectory costs more than a forward one): about "
-        f"{adam * per_trajectory['adam']:.0f} s against {cmaes * per_trajectory['cmaes']:.0f} s "
-        f"({per_trajectory['adam'] * 1e3:.0f} and {per_trajectory['cmaes'] * 1e3:.0f} ms per "
-        "training trajectory, validations included)."
+    ratio = (f"{cmaes['trajectories'] / adam['trajectories']:.1f}x fewer"
+             if adam["trajectories"] else "no")  # fmt: skip
+    sentence = (
+        f"CMA-ES's best validation cost, {target:.4g}, took it {int(cmaes['trajectories'])} "
+        f"training trajectories; the gradient method reached it after "
+        f"{int(adam['trajectories'])} ({ratio} trajectories)."
     )
+    if "seconds" in history and pd.notna(adam.get("seconds")) and pd.notna(cmaes.get("seconds")):
+        faster = "the gradient method" if adam["seconds"] < cmaes["seconds"] else "CMA-ES"
+        sentence += (
+            f" In wall time, validations included: {adam['seconds']:.0f} s against "
+            f"{cmaes['seconds']:.0f} s ({faster} first; one run on a machine whose speed moves)."
+        )
+    return sentence
 
 
-def write_outputs(tuning: Tuning, out: Path, runs: dict, table: list[dict]) -> list[Path]:
+def bound_warnings(tuning: Tuning, table: list[dict]) -> list[str]:
+    """One line per tuned gain within 1 % of a bound of its range
+    (:meth:`~quadjax.tuning.gains.GainMap.at_bounds`), for each tuned gain set."""
+    lines = []
+    for row in table:
+        if row["gains"].startswith("tuned"):
+            values = _row_values(tuning, row)
+            lines += [f"{row['gains']}: {phrase}" for phrase in tuning.gains.at_bounds(values)]
+    return lines
+
+
+def _row_values(tuning: Tuning, row: dict) -> dict:
+    values = {}
+    for gain in tuning.gains.free:
+        if gain.size == 1:
+            values[gain.key] = row[gain.key]
+        else:
+            values[gain.key] = [row[f"{gain.key}[{i}]"] for i in range(gain.size)]
+    return values
+
+
+def write_outputs(tuning: Tuning, out: Path, runs: dict, table: list[dict],
+                  trajectories: pd.DataFrame | None = None) -> list[Path]:  # fmt: skip
     config = tuning.config
     files = []
     for method, run in runs.items():
@@ -121,13 +153,19 @@ def write_outputs(tuning: Tuning, out: Path, runs: dict, table: list[dict]) -> l
     history.to_csv(out / "history.csv", index=False)
     held_out = pd.DataFrame(table)
     held_out.to_csv(out / "heldout.csv", index=False)
+    files += [out / "history.csv", out / "heldout.csv"]
+    if trajectories is not None:  # each test trajectory, with its drawn plant
+        trajectories.to_csv(out / "test_trajectories.csv", index=False)
+        files.append(out / "test_trajectories.csv")
     figure = plot_learning_curves(history, out / "learning_curves.png", cost_label(config))
-    files += [out / "history.csv", out / "heldout.csv", figure]
-    files.append(write_report(tuning, out, runs, held_out, history, figure))
+    files.append(figure)
+    files.append(
+        write_report(tuning, out, runs, held_out, history, figure, bound_warnings(tuning, table))
+    )
     return files
 
 
-def write_report(tuning, out, runs, held_out: pd.DataFrame, history, figure) -> Path:
+def write_report(tuning, out, runs, held_out: pd.DataFrame, history, figure, warnings=()) -> Path:
     config = tuning.config
     shown = held_out[list(HELD_OUT_COLUMNS)].rename(columns=HELD_OUT_COLUMNS)
     gain_columns = [c for c in held_out.columns if c not in HELD_OUT_COLUMNS and c != "cost"]
@@ -163,6 +201,19 @@ def write_report(tuning, out, runs, held_out: pd.DataFrame, history, figure) -> 
         f"<title>quadjax tuning: {html.escape(config.name)}</title><style>{STYLE}</style></head>",
         f"<body><h1>quadjax tuning: {html.escape(config.name)}</h1>",
         f"<p>{html.escape(summary)}</p>",
+        *(
+            [
+                f"<p class='warning'>Gains at a bound of their range (within 1 % of it; widen the "
+                f"range or price what pushes them there): {html.escape('; '.join(warnings))}.</p>"
+            ]
+            if warnings
+            else []
+        ),  # fmt: skip
+        *(
+            [f"<p>Plants drawn per seed: {html.escape(_randomize_sentence(tuning))}.</p>"]
+            if tuning.config.randomize
+            else []
+        ),  # fmt: skip
         "<h2>Held-out test set</h2>",
         table_html(shown, ("gains",)),
         table_html(gains, ("gains",)),
@@ -180,8 +231,14 @@ def write_report(tuning, out, runs, held_out: pd.DataFrame, history, figure) -> 
     return path
 
 
+def _randomize_sentence(tuning: Tuning) -> str:
+    draws = [spec.draw(key) for key, spec in sorted(tuning.config.randomize.items())]
+    return "; ".join(f"{d.key} {d.describe()}" for d in draws)
+
+
 def summary_lines(result) -> list[str]:
-    """What ``quadjax tune`` prints: the held-out table, one line per gain set."""
+    """What ``quadjax tune`` prints: the held-out table, one line per gain set, then a warning
+    for each tuned gain at a bound of its range."""
     lines = []
     for row in result.table:
         lines.append(
@@ -189,4 +246,5 @@ def summary_lines(result) -> list[str]:
             f"  success {row['success_rate']:.3f} [{row['success_ci_low']:.3f}, "
             f"{row['success_ci_high']:.3f}]  diverged {row['divergence_rate']:.3f}"
         )
+    lines += [f"  warning: {line}" for line in bound_warnings(result.tuning, result.table)]
     return lines

@@ -88,6 +88,14 @@ def test_delivered_forces_are_those_of_the_clipped_rotors():
     delivered = np.asarray(actuators.delivered_inputs(jnp.asarray(u), None, plant, model))
     np.testing.assert_allclose(delivered, expected, rtol=1e-11, atol=1e-14)
     assert np.array_equal(actuators.saturated(jnp.asarray(u), plant, model), expected_saturated)
+    # the differentiable measure: squared speeds asked beyond the limits, over omega_max^2
+    excess = (np.maximum(wanted - high, 0) + np.maximum(low - wanted, 0)).sum(axis=0) / high
+    np.testing.assert_allclose(actuators.saturation_excess(jnp.asarray(u), plant, model), excess,
+                               rtol=1e-9, atol=1e-15)  # fmt: skip
+    assert np.all((excess > 0) == expected_saturated)
+    assert np.all(
+        np.asarray(pl.IdealActuators().saturation_excess(jnp.asarray(u), plant, model)) == 0
+    )
     forces = float(plant.b) * np.linalg.solve(numpy_mixer(plant), delivered)
     assert np.all(forces >= float(plant.b) * low * (1 - 1e-9) - 1e-12)
     assert np.all(forces <= float(plant.b) * high * (1 + 1e-9))
@@ -254,6 +262,8 @@ def test_actuators_off_give_todays_results(fields):
     )
     assert all(jax.tree.leaves(same))
     assert float(today.metrics["saturation_fraction"]) == 0.0
+    assert float(today.metrics["saturation_time_survived"]) == 0.0
+    assert float(today.metrics["saturation_excess_survived"]) == 0.0
 
 
 @pytest.mark.slow
@@ -269,6 +279,10 @@ def test_saturation_fraction():
     metrics = cl.simulate_batch_jit(params, keys, cfgs[0].spec()).metrics
     fraction, diverged = np.asarray(metrics["saturation_fraction"]), np.asarray(metrics["diverged"])
     assert 0.05 < fraction[0] <= 1 and not diverged[0]
+    # the cost terms: time at a limit is the share of the 201 samples times their period
+    np.testing.assert_allclose(metrics["saturation_time_survived"][0], fraction[0] * 201 * 0.01,
+                               rtol=1e-12)  # fmt: skip
+    assert float(metrics["saturation_excess_survived"][0]) > 0
     assert diverged[1] and float(metrics["survival_time"][1]) < 2.0
     assert 0 < fraction[1] <= 1
     assert np.isnan(metrics["final_position_error"][1])  # the other metrics are invalid

@@ -406,3 +406,20 @@ def test_32_and_64_bit_runs_see_the_same_noise():
     noise64 = np.asarray(cl.sensor_noise(jax.random.key(3), 0.2, 5, jnp.float64))
     np.testing.assert_allclose(noise64, noise32, rtol=1e-7)  # 0.2 rounds differently in 32 bits
     assert noise64.std() > 0.05
+
+
+def test_the_cost_terms_agree_with_the_stored_metrics():
+    """Of a run that did not diverge, each cost term (up to the survival time: t_final) is its
+    stored metric, and the window ISE is the window RMS squared times the window's 51 samples
+    (t = 0.5 .. 1.0 s at 100 Hz) of 10 ms each."""
+    metrics = jax.device_get(run(config(*SHORT)).metrics)
+    assert not metrics["diverged"]
+    for name in ("ise_position", "control_effort", "chattering", "peak_thrust", "peak_torque"):
+        assert metrics[f"{name}_survived"] == pytest.approx(float(metrics[name]), rel=1e-14)
+    window = float(metrics["position_rms_window"]) ** 2 * 51 * 0.01
+    assert float(metrics["ise_position_window_survived"]) == pytest.approx(window, rel=1e-12)
+    assert (
+        float(metrics["saturation_time_survived"])
+        == 0
+        == float(metrics["saturation_excess_survived"])
+    )

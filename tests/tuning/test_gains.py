@@ -89,4 +89,25 @@ def test_tunable_keys_are_the_positive_gains_and_the_poles():
         "observer.ekf_accel_noise", "observer.ekf_angular_accel_noise",
         "observer.ekf_measurement_noise", "observer.ekf_initial_std",
         "controller.k2_xi", "controller.k2_psi",
+        "controller.pole_integral_xi", "controller.pole_integral_psi",
     }  # fmt: skip
+
+
+def test_gains_within_one_percent_of_a_bound_are_flagged_in_their_own_units():
+    gains = GainMap(parse_free({"controller.k_xi": [1, 100], "controller.poles_xi": [-8, -0.25]},
+                               "<t>"))  # fmt: skip
+    flagged = gains.at_bounds(
+        {"controller.k_xi": 99.0, "controller.poles_xi": [-7.93, -4, -0.2524]}
+    )
+    assert flagged == [
+        "controller.k_xi = 99 is at its upper bound 100",
+        "controller.poles_xi[0] = -7.93 is at its lower bound -8",
+        "controller.poles_xi[2] = -0.2524 is at its upper bound -0.25",
+    ]
+    # 1 % of the bound's own value: 98.9 is 1.1 away from 100, 1.009 is 0.9 % above 1
+    assert (
+        gains.at_bounds({"controller.k_xi": 98.9, "controller.poles_xi": [-7.9, -4, -0.26]}) == []
+    )
+    assert gains.at_bounds({"controller.k_xi": 1.009, "controller.poles_xi": [-2, -2, -2]}) == [
+        "controller.k_xi = 1.009 is at its lower bound 1"
+    ]

@@ -23,15 +23,19 @@ from quadjax.tuning.objective import (
 )
 
 # A short horizon with Euler steps keeps the compiled programs small; the gradient code is the
-# same for every solver.
+# same for every solver. The plants are drawn per seed (mass and inertia), their rotors limited
+# close to the hover speed so that the priced saturation moves the cost.
 SMALL = {
     "name": "small",
     "scenario": {"sim.t_final": 0.6, "metrics.transient": 0.3, "sim.solver": "euler",
-                 "sim.dt": 0.01},
+                 "sim.dt": 0.01, "plant.actuators": "limited", "plant.omega_max": 720.0},
     "initial_error": {"magnitude": {"uniform": [0.0, 0.5]}},
+    "randomize": {"plant.m": {"uniform": [0.9, 1.1], "relative": True},
+                  "plant.Ix": {"normal": [1.0, 0.05], "bounds": [0.85, 1.15], "relative": True}},
     "free": {"observer.theta": [0.5, 8], "controller.k_xi": [1, 100],
              "controller.poles_xi": [-8, -0.25], "controller.pole_psi": [-8, -0.25]},
-    "objective": {"weights": {"ise_yaw": 1.0, "control_effort": 1e-3}},
+    "objective": {"weights": {"ise_yaw": 1.0, "control_effort": 1e-3, "saturation_excess": 10.0,
+                              "ise_position_window": 1.0}},
 }  # fmt: skip
 
 
@@ -105,12 +109,16 @@ def test_the_gradient_matches_central_differences(problem, central_differences, 
     got_value, gradient, out = gradient_program(z, seeds, stream)
     assert float(got_value) == pytest.approx(expected_value, rel=1e-12)
     assert not bool(np.any(out["diverged"]))
-    # a 32-bit reverse pass rounds the cotangents to about 1e-7 at each stage
-    rtol = 1e-5 if bits == 64 else 1e-4
+    # a 32-bit reverse pass rounds the cotangents to about 1e-7 at each stage, and decides
+    # which rotors are at a limit from its 32-bit stage inputs: 1.3e-3 measured here (8.3e-6
+    # on the paper's ideal vehicle, docs/tuning.md)
+    rtol = 1e-5 if bits == 64 else 3e-3
     np.testing.assert_allclose(
         np.asarray(gradient), expected, rtol=rtol, atol=1e-8 * np.abs(expected).max()
     )
     assert np.all(expected != 0)  # every free value moves the cost
+    assert np.ptp(np.asarray(out["drawn_plant_m"])) > 0  # four plants
+    assert float(np.mean(out["saturation_excess_survived"])) > 0  # the priced term is active
 
 
 def test_evaluation_equals_the_objective_per_trajectory(problem):

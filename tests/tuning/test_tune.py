@@ -25,6 +25,7 @@ name: small
 base: paper.yaml
 scenario: {sim.t_final: 1.0, metrics.transient: 0.5, sim.solver: euler, sim.dt: 0.01}
 initial_error: {magnitude: {uniform: [0, 0.5]}}
+randomize: {plant.m: {uniform: [0.9, 1.1], relative: true}}
 free:
   observer.theta: [0.5, 8]
   controller.k_xi: [1, 100]
@@ -87,6 +88,16 @@ def test_outputs_and_tuned_yaml_round_trip_through_run_and_sweep(tuned, tmp_path
     assert {"method", "step", "trajectories", "train_cost", "validation_cost", "gradient_norm",
             "observer.theta", "controller.poles_xi[2]"} <= set(history.columns)  # fmt: skip
     assert "<img" in (out / "report.html").read_text()
+    trajectories = pd.read_csv(out / "test_trajectories.csv")
+    assert len(trajectories) == 4 * 32  # paper, start and both tuned sets on the 32 test seeds
+    assert {"gains", "seed", "cost", "success", "diverged", "drawn_plant_m"} <= set(trajectories)
+    drawn = trajectories.pivot(index="seed", columns="gains", values="drawn_plant_m")
+    assert drawn.nunique(axis=1).eq(1).all()  # every gain set flies the same test plants
+    assert 0.9 * 0.56 <= drawn.min().min() and drawn.max().max() <= 1.1 * 0.56
+    assert (
+        "Plants drawn per seed: plant.m uniform [0.9, 1.1] x nominal"
+        in (out / "report.html").read_text()
+    )
     tuned_values = result.tuning.gains.values(jnp.asarray(result.runs["adam"].best_z))
     scenario = quadjax.Scenario.from_yaml(out / "tuned.yaml")
     assert scenario.observer.theta == pytest.approx(float(tuned_values["observer.theta"][0]))
@@ -154,7 +165,12 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tuned, tmp_path):
     assert done.returncode == 0, done.stderr
     resumed = pd.read_csv(out / "history.csv")
     uninterrupted = pd.read_csv(folder / "out" / "history.csv")
-    pd.testing.assert_frame_equal(resumed, uninterrupted)
+    # every column but the wall time, which grows over each method's rows on resumption too
+    for history in (resumed, uninterrupted):
+        for _, rows in history.groupby("method"):
+            assert rows["seconds"].is_monotonic_increasing
+    pd.testing.assert_frame_equal(resumed.drop(columns="seconds"),
+                                  uninterrupted.drop(columns="seconds"))  # fmt: skip
     assert (out / "tuned.yaml").read_text() == (folder / "out" / "tuned.yaml").read_text()
     assert (out / "heldout.csv").read_text() == (folder / "out" / "heldout.csv").read_text()
 
