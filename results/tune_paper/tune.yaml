@@ -58,6 +58,7 @@ scenario:
     k2_psi: 10.0
     pole_integral_xi: -1.0
     pole_integral_psi: -1.0
+    state_feedback_twin: false
     switching: tanh
     kind: smc
     feedback: output
@@ -107,9 +108,10 @@ scenario:
   sim:
     t_final: 10.0
     dt: 0.0025
-    solver: rk4
     rtol: null
     atol: null
+    precision: 64
+    solver: rk4
   metrics:
     transient: 5.0
     position_band: 0.1
@@ -142,16 +144,17 @@ initial_error:
   - 1.0
   - 1.0
   - 1.0
+randomize: {}
 free:
   observer.theta:
   - 0.5
   - 8.0
   controller.k_xi:
   - 1.0
-  - 100.0
+  - 300.0
   controller.k_psi:
   - 1.0
-  - 100.0
+  - 300.0
   controller.poles_xi:
   - -8.0
   - -0.25
@@ -163,6 +166,8 @@ objective:
   cost: ise_position
   weights:
     ise_yaw: 1.0
+    control_effort: 1.0
+    chattering: 0.1
   risk: mean
   divergence_penalty: 20.0
 train:
@@ -194,3 +199,4 @@ cmaes:
   seed: 1
 steps: 150
 checkpoint_every: 10
+nonfinite_limit: 10

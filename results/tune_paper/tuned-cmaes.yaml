@@ -1,4 +1,4 @@
-# Gains tuned by cmaes from tune_paper (validation cost 18.424 at step 15).
+# Gains tuned by cmaes from tune_paper (validation cost 22.6264 at step 15).
 # A scenario file: quadjax run tuned-cmaes.yaml, or base: tuned-cmaes.yaml in a study.
 seed: 0
 plant:
@@ -36,7 +36,7 @@ disturbance:
   gust_length_scale: 20.0
   gust_airspeed: 5.0
 observer:
-  theta: 2.398313644800308
+  theta: 0.97171683247328
   S0: 1.0
   ekf_accel_noise: 0.3
   ekf_angular_accel_noise: 0.03
@@ -45,19 +45,20 @@ observer:
   kind: riccati
 controller:
   poles_xi:
-  - -2.7833672788134587
-  - -3.690915339543494
-  - -2.2993162352626513
-  pole_psi: -1.6794316907867266
+  - -3.7439045394995034
+  - -2.0545666707423162
+  - -2.189128627145305
+  pole_psi: -1.091087687923224
   lambda_xi: null
   lambda_psi: null
-  k_xi: 97.41754583407446
-  k_psi: 4.892189577159741
+  k_xi: 131.0474792916489
+  k_psi: 2.377548085464657
   k0: 10.0
   k2_xi: 10.0
   k2_psi: 10.0
   pole_integral_xi: -1.0
   pole_integral_psi: -1.0
+  state_feedback_twin: false
   switching: tanh
   kind: smc
   feedback: output
@@ -107,9 +108,10 @@ initial:
 sim:
   t_final: 10.0
   dt: 0.0025
-  solver: rk4
   rtol: null
   atol: null
+  precision: 64
+  solver: rk4
 metrics:
   transient: 5.0
   position_band: 0.1

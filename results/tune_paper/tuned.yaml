@@ -1,4 +1,4 @@
-# Gains tuned by adam from tune_paper (validation cost 17.9371 at step 150).
+# Gains tuned by adam from tune_paper (validation cost 23.2361 at step 55).
 # A scenario file: quadjax run tuned.yaml, or base: tuned.yaml in a study.
 seed: 0
 plant:
@@ -36,7 +36,7 @@ disturbance:
   gust_length_scale: 20.0
   gust_airspeed: 5.0
 observer:
-  theta: 2.153188380953951
+  theta: 2.7244337827618073
   S0: 1.0
   ekf_accel_noise: 0.3
   ekf_angular_accel_noise: 0.03
@@ -45,19 +45,20 @@ observer:
   kind: riccati
 controller:
   poles_xi:
-  - -2.8014588913145566
-  - -2.8014588913145566
-  - -2.8014588913145566
-  pole_psi: -7.82690110848651
+  - -2.738451228745987
+  - -2.738451228745987
+  - -2.738451228745987
+  pole_psi: -1.4978435553884681
   lambda_xi: null
   lambda_psi: null
-  k_xi: 99.23161460119599
-  k_psi: 98.02239187606212
+  k_xi: 92.08837616788811
+  k_psi: 2.2563800646287357
   k0: 10.0
   k2_xi: 10.0
   k2_psi: 10.0
   pole_integral_xi: -1.0
   pole_integral_psi: -1.0
+  state_feedback_twin: false
   switching: tanh
   kind: smc
   feedback: output
@@ -107,9 +108,10 @@ initial:
 sim:
   t_final: 10.0
   dt: 0.0025
-  solver: rk4
   rtol: null
   atol: null
+  precision: 64
+  solver: rk4
 metrics:
   transient: 5.0
   position_band: 0.1
