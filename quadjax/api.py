@@ -527,8 +527,8 @@ def tune(
 
     A :class:`quadjax.tuning.optimize.TuneResult`: ``runs`` (each method's history, best point
     and wall time), ``table`` (the held-out test rows: paper, start, tuned) and ``files``
-    (``tuned.yaml``, ``history.csv``, ``heldout.csv``, ``learning_curves.png``,
-    ``report.html``). ``Scenario.from_yaml(result.out / "tuned.yaml")`` is the tuned scenario.
+    (``tuned.yaml``, ``history.csv``, ``heldout.csv``, ``test_trajectories.csv``,
+    ``learning_curves.png``, ``report.html``). ``Scenario.from_yaml(result.out / "tuned.yaml")`` is the tuned scenario.
     """
     from .tuning.config import load_tuning
     from .tuning.optimize import tune as run_tuning
