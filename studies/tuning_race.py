@@ -28,6 +28,7 @@ import numpy as np
 import pandas as pd
 
 from quadjax.tuning.config import load_tuning
+from quadjax.tuning.report import first_reaching
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT = [ROOT / "configs" / "tune_paper.yaml", ROOT / "configs" / "tune_vehicle.yaml"]
@@ -46,12 +47,6 @@ def tune(path: Path, out: Path, method: str, budget: int, adam_steps: int, env: 
     started = time.perf_counter()
     subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     return time.perf_counter() - started
-
-
-def first_reaching(history: pd.DataFrame, target: float) -> pd.Series | None:
-    rows = history.dropna(subset=["validation_cost"])
-    rows = rows[rows["validation_cost"] <= target * (1 + 1e-12)]
-    return None if rows.empty else rows.iloc[0]
 
 
 def main(argv=None) -> int:
@@ -82,7 +77,7 @@ def main(argv=None) -> int:
                     histories[method] = (pd.read_csv(out / "history.csv"), process)
                 target = histories["cmaes"][0]["validation_cost"].min()
                 for method, (history, process) in histories.items():
-                    reached = first_reaching(history, target)
+                    reached = first_reaching(history, method, target)
                     rows.append({
                         "tuning": name, "round": round_, "method": method, "target": target,
                         "best_validation": history["validation_cost"].min(),
