@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import base64
 import html
+import textwrap
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from ..plotting.report import STYLE, table_html
@@ -71,7 +73,11 @@ def plot_learning_curves(history: pd.DataFrame, path: Path, cost_label: str) -> 
         ax.set_xlabel("training trajectories simulated")
         ax.grid(alpha=0.3)
         ax.legend()
-    axes[0].set_ylabel(cost_label)
+    costs = history[["train_cost", "validation_cost"]].to_numpy(dtype=float)
+    costs = costs[np.isfinite(costs) & (costs > 0)]
+    if costs.size and costs.max() > 10 * costs.min():  # a fall by orders of magnitude
+        axes[0].set_yscale("log")
+    axes[0].set_ylabel(textwrap.fill(cost_label, 48), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
