@@ -432,11 +432,11 @@ def local_certificate(results: Path, ds: xr.Dataset, level: float = 0.9, **thres
     import pandas as pd
 
     from .analysis.success import success, valid_mask
-    from .engine.certificates import local_certificate_table
+    from .engine.certificates import CERTIFICATE_VERSION, local_certificate_table
 
     path = results / "certificate.csv"
     marker = results / ".certificate.hash"
-    study_hash = ds.attrs.get("study_hash", "")
+    study_hash = f"{ds.attrs.get('study_hash', '')} certificate-{CERTIFICATE_VERSION}"
     if path.exists() and marker.exists() and marker.read_text() == study_hash:
         table = pd.read_csv(path, keep_default_na=False, na_values=[""])
         table["not_applicable"] = table["not_applicable"].fillna("")

@@ -1,6 +1,7 @@
 """Shared test helpers."""
 
 import dataclasses
+import os
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +24,17 @@ def random_inputs(seed: int, n: int):
     u = rng.uniform(-0.05, 0.05, size=(n, 4))
     u[:, 0] = rng.uniform(2.0, 9.0, size=n)
     return jnp.asarray(u)
+
+
+def subprocess_env(**env_vars) -> dict:
+    """The test process's environment for a child process, less any forced CPU device count
+    in ``XLA_FLAGS`` (so that ``QUADJAX_CPU_DEVICES`` decides); the suite's other XLA options
+    stay, so that the child compiles the programs the parent does."""
+    env = dict(os.environ)
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if "force_host_platform" not in f]
+    env["XLA_FLAGS"] = " ".join(flags)
+    env.update(env_vars)
+    return env
 
 
 def config(*overrides: str):

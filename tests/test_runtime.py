@@ -5,6 +5,8 @@ import os
 import subprocess
 import sys
 
+import numpy as np
+
 
 def python(code: str, **env_vars) -> str:
     """Run ``code`` in a fresh interpreter (JAX not started) and return its last line."""
@@ -74,3 +76,19 @@ def test_command_line_set_up_reads_the_environment(tmp_path):
     )
     assert python(code, QUADJAX_CPU_DEVICES="3", QUADJAX_CACHE_DIR=str(tmp_path)) == "3 True"
     assert python(code, QUADJAX_X64="0", QUADJAX_CACHE_DIR=str(tmp_path)).endswith("False")
+
+
+def test_the_suites_xla_option_moves_results_by_rounding_only():
+    """The suite compiles with XLA's loop emitters (tests/conftest.py); users run XLA's defaults.
+
+    The paper's closed loop, with noise, under both: its trajectory agrees to rounding.
+    """
+    code = (
+        "import json, numpy as np, quadjax; quadjax.configure(cpu_devices=1); "
+        "ds = quadjax.run(None, ['sim.t_final=2.0', 'metrics.transient=1.0']); "
+        "print(json.dumps(np.asarray(ds['X'].values).ravel().tolist()))"
+    )
+    default = np.array(json.loads(python(code)))
+    suite = np.array(json.loads(python(code, XLA_FLAGS="--xla_cpu_use_fusion_emitters=false")))
+    assert default.shape == suite.shape and np.all(np.isfinite(default))
+    np.testing.assert_allclose(suite, default, rtol=1e-9, atol=1e-12)

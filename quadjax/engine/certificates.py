@@ -62,8 +62,12 @@ def theorem1_quantities(study: Study, noise: bool = True, batch: int = 64) -> di
 
 # --- The local certificate: the one-period map's spectral radius at the reference ---
 
+# Bumped when the certificate's computation changes, so that a kept certificate.csv is redone.
+# 2: an equilibrium at the reference that the loop leaves is searched for with the plant held.
+CERTIFICATE_VERSION = 2
 SETTLE_SECONDS = 30.0  # noise-free time at the reference over which the Riccati state settles
 EQUILIBRIUM_TOLERANCE = 1e-6  # largest offset of x* from the reference (m + rad) that counts
+FIXED_POINT_TOLERANCE = 1e-9  # largest |F(x*) - x*| relative to max(1, |x*|) that counts
 PLANT_RADII = np.geomspace(1e-5, 10.0, 37)  # plant-state radii of the levels tried (level set)
 
 
@@ -112,6 +116,25 @@ def _empty_certificate(reason: str = "") -> dict:
                 residual=np.nan, reference_offset=np.nan, not_applicable=reason)  # fmt: skip
 
 
+def _rows(found) -> list:
+    """The points of a batched :class:`~quadjax.simulation.floquet.Linearisation`, one each."""
+    return [jax.tree.map(lambda leaf, j=j: leaf[j], found) for j in range(len(found.residual))]
+
+
+def _broadcast(mask: np.ndarray, like: np.ndarray) -> np.ndarray:
+    return mask.reshape(mask.shape + (1,) * (np.ndim(like) - 1))
+
+
+def _at_reference(point) -> bool:
+    """A fixed point at the reference: finite Jacobian, offset and residual within tolerance."""
+    from ..simulation import floquet
+
+    scale = max(1.0, float(np.max(np.abs(np.asarray(floquet.flatten_state(point.state))))))
+    return bool(np.isfinite(np.asarray(point.jacobian)).all()
+                and float(point.reference_offset) < EQUILIBRIUM_TOLERANCE
+                and float(point.residual) <= FIXED_POINT_TOLERANCE * scale)  # fmt: skip
+
+
 def _variant_certificates(study: Study, variant: int, params, settle_seconds: float,
                           level_sets: bool, directions: int) -> dict[int, dict]:  # fmt: skip
     """The local certificate of each grid point of one variant (point index -> columns)."""
@@ -138,7 +161,14 @@ def _variant_certificates(study: Study, variant: int, params, settle_seconds: fl
         return out
     periods = int(round(settle_seconds / spec.period))
     chosen = jax.tree.map(lambda leaf: leaf[np.asarray(unique)], params)
-    found = jax.device_get(floquet.linearise_batch(chosen, spec, periods))
+    found = jax.device_get(floquet.linearise_batch(chosen, spec, periods, False))
+    missed = np.array([not _at_reference(point) for point in _rows(found)])
+    if missed.any():
+        # a loop driven away from its equilibrium at the reference (an unstable one: rounding
+        # grows along it) is searched again with the plant and estimate held there
+        held = jax.device_get(floquet.linearise_batch(chosen, spec, periods, True))
+        use = missed & np.array([_at_reference(point) for point in _rows(held)])
+        found = jax.tree.map(lambda a, b: np.where(_broadcast(use, a), b, a), found, held)
     like = jax.tree.map(lambda leaf: leaf[0], found.state)
     plant = floquet.plant_block(like)
 
@@ -150,10 +180,11 @@ def _variant_certificates(study: Study, variant: int, params, settle_seconds: fl
         J = np.asarray(found.jacobian[j])
         row["residual"] = float(found.residual[j])
         row["reference_offset"] = offset = float(found.reference_offset[j])
-        if not (np.isfinite(J).all() and offset < EQUILIBRIUM_TOLERANCE):
-            row["not_applicable"] = (
-                f"no equilibrium at the reference (the search ends {offset:.3g} away)"
-            )
+        if not _at_reference(_rows(found)[j]):
+            row["not_applicable"] = "no equilibrium at the reference " + (
+                f"(the search ends {offset:.3g} away)" if offset < 1e3
+                else "(the search diverges)"  # NaN or unbounded
+            )  # fmt: skip
             continue
         rho = float(np.max(np.abs(np.linalg.eigvals(J))))
         row.update(spectral_radius=rho, decay_rate=float(np.log(rho) / spec.period),

@@ -102,21 +102,32 @@ class Linearisation(eqx.Module):
 
 
 def linearise(params: ClosedLoopParams, spec: SimSpec, settle_periods: int,
-              newton_steps: int = 4) -> Linearisation:  # fmt: skip
+              newton_steps: int = 4, hold_reference=False) -> Linearisation:  # fmt: skip
     """Find the equilibrium at the reference and linearise the one-period map about it.
 
     From :func:`reference_start`, ``settle_periods`` periods of $F$ (the Riccati state settles),
     then ``newton_steps`` Newton steps on $F(x) = x$ with the autodiff Jacobian. Where the loop
     has no equilibrium at the reference (a model mismatch, a constant force the law does not
     reject), the search drifts off it: ``reference_offset`` says so.
+
+    With ``hold_reference`` (traced) the settle keeps every vector leaf of the state (plant,
+    estimate, controller states) at the reference and lets only the matrix leaves (the Riccati
+    or covariance state) evolve: the search then finds the equilibrium at the reference where
+    the loop has one but is driven away from it (rounding grows along an unstable mode, as at a
+    step where the sliding mode's linear rate leaves the solver's stability region).
     """
     step = one_period_map(params, spec)
     start = reference_start(params, spec)
 
-    def settle(state, _):
-        return step(state), None
+    def settle(_, state):
+        moved = step(state)
+        return jax.tree.map(
+            lambda new, old: new if _is_matrix(new) else jnp.where(hold_reference, old, new),
+            moved, start,
+        )  # fmt: skip
 
-    state, _ = jax.lax.scan(settle, start, None, length=settle_periods)
+    # a traced count (a while loop): every settle length shares one compiled program
+    state = jax.lax.fori_loop(0, settle_periods, settle, start)
     like = state
 
     def F(vector):
@@ -148,17 +159,20 @@ def map_of_flat(params: ClosedLoopParams, spec: SimSpec, like: ClosedLoopState,
     return mapped
 
 
-@partial(jax.jit, static_argnums=(1, 2))
-def linearise_batch(params: ClosedLoopParams, spec: SimSpec, settle_periods: int) -> Linearisation:
+@partial(jax.jit, static_argnums=(1,))
+def linearise_batch(params: ClosedLoopParams, spec: SimSpec, settle_periods,
+                    hold_reference=False) -> Linearisation:  # fmt: skip
     """:func:`linearise` of a batch of points (a leading axis on every leaf), compiled once per
-    ``spec`` and batch size."""
-    return jax.vmap(lambda p: linearise(p, spec, settle_periods))(params)
+    ``spec`` and batch size (``settle_periods`` and ``hold_reference`` are traced)."""
+    return jax.vmap(lambda p: linearise(p, spec, settle_periods, hold_reference=hold_reference))(
+        params
+    )
 
 
 @partial(jax.jit, static_argnums=(2,))
 def map_rows(vectors, params: ClosedLoopParams, spec: SimSpec, like: ClosedLoopState, periods):
     """$F^{periods}$ of each row of ``vectors`` (one point's ``params``; ``like`` gives the state's
-    structure)."""
+    structure; ``periods`` is traced, so that every level set shares one program)."""
     return jax.vmap(map_of_flat(params, spec, like, periods))(vectors)
 
 

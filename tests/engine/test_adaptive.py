@@ -17,6 +17,8 @@ from quadjax.config.study import load_study
 from quadjax.engine.adaptive import MapState, initial_unit, plan_round
 from quadjax.engine.runner import run_sweep
 
+from ..helpers import subprocess_env
+
 # The scenario of the sweep tests (tests/engine/test_sweep.py), so that both run one kernel.
 STUDY = """
 name: small_map
@@ -147,13 +149,12 @@ def test_an_interrupted_map_resumes_to_the_same_result(study_file, map_folder, t
 @pytest.mark.slow
 def test_two_processes_run_the_rounds_together(study_file, map_folder, tmp_path):
     """Each round's chunks are split over the processes (jax.distributed); process 0 plans."""
-    import os
     import socket
 
     with socket.socket() as sock:
         sock.bind(("localhost", 0))
         port = sock.getsockname()[1]
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env = subprocess_env()
     out = tmp_path / "out"
     common = ["sweep", study_file, "--out", out, "--chunk-size", CHUNK,
               "--coordinator", f"localhost:{port}", "--num-processes", 2]  # fmt: skip

@@ -23,7 +23,7 @@ from quadjax.engine.runner import run_sweep
 from quadjax.simulation.divergence import DIVERGENCE_REASONS
 from quadjax.simulation.metrics import METRIC_UNITS, SURVIVAL_METRICS
 
-from ..helpers import assert_equal_to_rounding, assert_same_dataset
+from ..helpers import assert_equal_to_rounding, assert_same_dataset, subprocess_env
 
 STUDY = """
 name: small
@@ -67,9 +67,7 @@ def reference(reference_folder):
 
 @pytest.fixture(scope="module")
 def cli_env():
-    env = dict(os.environ)
-    env.pop("XLA_FLAGS", None)
-    return env
+    return subprocess_env()
 
 
 def cli(*args, env, check=True):

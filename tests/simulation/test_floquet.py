@@ -99,6 +99,37 @@ def test_the_table_marks_what_it_cannot_certify():
     )
 
 
+def test_a_sliding_mode_outside_the_solvers_stability_region_is_found_unstable():
+    """With tanh(k0 s) the surfaces' linearised law is s' = -k k0 s, which RK4 at step h maps
+    by its stability function R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24 at z = -k k0 h, and a sensor
+    period of n steps by R(z)^n. At k_xi k0 h = 4 the three position surfaces' multiplier is
+    R(-4)^n = 5^n: the equilibrium at the reference exists, the simulated loop leaves it
+    (rounding grows along the mode), and the certificate must find it there and call it
+    unstable, not miss it."""
+
+    def stability_function(z):
+        return 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
+
+    k_xi, k_psi = 160.0, 10.0
+    study = quadjax.load_study({**BASE, "axes": {"controller.k_xi": [k_xi]},
+                                "scenario": {**BASE["scenario"], "observer.theta": 4.0}})  # fmt: skip
+    spec, params = study.variant_spec(0), study.scenarios[0].params()
+    z_xi = -k_xi * params.controller.k0 * spec.dt
+    z_psi = -k_psi * params.controller.k0 * spec.dt
+    n = round(spec.period / spec.dt)
+    assert z_xi == pytest.approx(-4.0) and n == 4
+    row = local_certificate_table(study, settle_seconds=10.0, level_sets=False).iloc[0]
+    assert row["not_applicable"] == "" and not row["locally_stable"]
+    assert row["reference_offset"] < 1e-12
+    np.testing.assert_allclose(row["spectral_radius"], stability_function(z_xi) ** n, rtol=1e-9)
+    np.testing.assert_allclose(row["decay_rate"], n * np.log(5.0) / spec.period, rtol=1e-9)
+    # the yaw surface's multiplier, R(-0.25)^n, inside the region
+    batch = jax.tree.map(lambda leaf: np.asarray(leaf)[None], params)
+    found = jax.device_get(floquet.linearise_batch(batch, certificate_spec(spec), 4000, True))
+    multipliers = np.linalg.eigvals(found.jacobian[0])
+    assert np.min(np.abs(multipliers - stability_function(z_psi) ** n)) < 1e-9
+
+
 def test_a_riccati_state_past_the_state_bound_is_not_a_divergence():
     """At Theta = 16 the stationary Riccati P has entries near 3e6 (they grow like Theta^7): past
     metrics.state_bound, which bounds the estimate but not P; noise-free from the paper's start

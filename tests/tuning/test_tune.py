@@ -16,7 +16,7 @@ import yaml
 
 import quadjax
 from quadjax.tuning.config import load_tuning
-from quadjax.tuning.objective import Cost, Stream, evaluate, seed_block
+from quadjax.tuning.objective import Cost, Stream, evaluate, kept, seed_block
 
 # Euler steps and a 1 s horizon keep the programs small; validation, test and a CMA-ES
 # generation (4 candidates x 8 seeds) all evaluate 32 trajectories: one compilation.
@@ -59,11 +59,13 @@ def test_both_methods_lower_the_training_and_validation_cost(tuned):
     stream = Stream.of(tuning.stream("train"))
     static = dict(gains=tuning.gains, spec=tuning.scenario.spec(),
                   cost=Cost.of(tuning.config.objective, tuning.config.smoothing))  # fmt: skip
-    seeds = jnp.asarray(seed_block(0, 32))  # the first four training minibatches
+    # the first four training minibatches, 32 trajectories: the program the tuning's
+    # validation and test sets ran (kept, in this process)
+    seeds = jnp.asarray(seed_block(0, 32))
 
     def training_cost(z):
         rows = jnp.broadcast_to(jnp.asarray(z), (32, tuning.gains.size))
-        return float(jnp.mean(evaluate(rows, seeds, stream, **static)[0]))
+        return float(jnp.mean(kept(evaluate, **static)(rows, seeds, stream)[0]))
 
     start = tuning.gains.coordinates(tuning.start_values())
     for method, run in result.runs.items():
