@@ -169,7 +169,8 @@ def _variant_certificates(study: Study, variant: int, params, settle_seconds: fl
         held = jax.device_get(floquet.linearise_batch(chosen, spec, periods, True))
         use = missed & np.array([_at_reference(point) for point in _rows(held)])
         found = jax.tree.map(lambda a, b: np.where(_broadcast(use, a), b, a), found, held)
-    like = jax.tree.map(lambda leaf: leaf[0], found.state)
+    found_points = _rows(found)
+    like = found_points[0].state
     plant = floquet.plant_block(like)
 
     def mapped(vectors, p, n):
@@ -180,7 +181,7 @@ def _variant_certificates(study: Study, variant: int, params, settle_seconds: fl
         J = np.asarray(found.jacobian[j])
         row["residual"] = float(found.residual[j])
         row["reference_offset"] = offset = float(found.reference_offset[j])
-        if not _at_reference(_rows(found)[j]):
+        if not _at_reference(found_points[j]):
             row["not_applicable"] = "no equilibrium at the reference " + (
                 f"(the search ends {offset:.3g} away)" if offset < 1e3
                 else "(the search diverges)"  # NaN or unbounded
