@@ -137,6 +137,9 @@ class Pilot(_Strict):
     rate_tolerance: Annotated[float, Field(gt=0, lt=1)] = 0.01  # overall success rate
     point_tolerance: Annotated[float, Field(gt=0, lt=1)] = 0.02  # a point near the boundary
     metric_tolerance: MetricTolerance = MetricTolerance()
+    # a step is tried only if h |lambda| of every fast mode is within this share of the
+    # solver's stability limit (quadjax.engine.pilot.unresolved_modes)
+    stability_margin: Annotated[float, Field(gt=0, le=1)] = 0.9
 
 
 class VariantNumerics(_Strict):

@@ -170,6 +170,10 @@ class PilotResult:
         out = []
         for row in self.rows:
             shifts = max((q95 for _, q95 in row.metric_shifts.values()), default=float("nan"))
+            if not row.pairs:
+                out.append(f"  {row.variant}: dt {row.dt * 1e3:g} ms {row.precision}-bit, cost "
+                           f"{row.cost:.2f}: not tried ({'; '.join(row.reasons)})")  # fmt: skip
+                continue
             verdict = "chosen" if row.chosen else ("accepted" if row.accepted else "rejected")
             out.append(
                 f"  {row.variant}: dt {row.dt * 1e3:g} ms {row.precision}-bit, cost "
@@ -271,17 +275,62 @@ def compare(variant: str, reference: Numerics, candidate: Numerics, cost: float,
     return row
 
 
-def candidates(study: Study, variant: int) -> list[Numerics]:
-    """The variant's cheaper settings, cheapest first (:func:`relative_cost`): each step a
-    ``pilot.step_factors`` multiple of the reference's that divides the sensor period and stays
-    at or below every grid point's motor time constant (lagged actuators), at each precision of
-    ``pilot.precisions``; a numeric key the study fixes stays the reference's."""
+def fast_modes(study: Study, variant: int) -> dict[str, complex]:
+    """The loop's fast linear modes known in closed form (the reaching law's,
+    :meth:`~quadjax.model.controller.AbstractController.reaching_modes`, and the observer's,
+    :meth:`~quadjax.model.observer.AbstractObserver.error_modes`), each at its largest rate
+    over the variant's points (and the corners of an adaptive study's box)."""
+    spec = study.variant_scenario(variant).spec()
+    scenarios = [study.scenarios[p] for p in study.variant_points(variant)]
+    if study.adaptive is not None:
+        from .adaptive import point_scenarios
+
+        corners = itertools.product((0.0, 1.0), repeat=len(study.adaptive.keys))
+        scenarios += point_scenarios(study, np.asarray(list(corners)))[0]
+    modes: dict[str, complex] = {}
+    for scenario in scenarios:
+        params = scenario.params(array=np.asarray)
+        found = {
+            **spec.controller.reaching_modes(params.controller),
+            **spec.observer.error_modes(params.observer),
+        }
+        for name, rate in found.items():
+            if abs(rate) > abs(modes.get(name, 0.0)):
+                modes[name] = rate
+    return modes
+
+
+def unresolved_modes(study: Study, variant: int, dt: float, modes=None) -> list[str]:
+    r"""Why the step ``dt`` cannot integrate the variant's fast modes: each mode $\lambda$ of
+    :func:`fast_modes` with $h|\lambda|$ beyond ``pilot.stability_margin`` times the solver's
+    stability limit along $\lambda$'s direction (an empty list: every mode resolved). Beyond
+    the limit a mode that decays in the loop grows in its discretisation, yet the trajectories'
+    statistics may not show it: the loop can settle on a spurious fixed point inside the
+    success band (docs/separation.md, the certificate of ``gains_k_poles``)."""
+    spec = study.variant_scenario(variant).spec()
+    margin = study.config.pilot.stability_margin
+    modes = fast_modes(study, variant) if modes is None else modes
+    reasons = []
+    for name, rate in modes.items():
+        limit = spec.solver.tableau.stability_limit(rate)
+        if dt * abs(rate) > margin * limit:
+            reasons.append(
+                f"{name}: h|lambda| = {dt * abs(rate):.3g} > {margin:g} x "
+                f"{type(spec.solver).__name__}'s stability limit {limit:.3g}"
+            )
+    return reasons
+
+
+def candidate_steps(study: Study, variant: int) -> tuple[list[float], dict[float, list[str]]]:
+    """``(steps, refused)``: the variant's reference step and each ``pilot.step_factors``
+    multiple of it that divides the sensor period, stays at or below every point's motor time
+    constant (lagged actuators) and resolves the loop's fast modes (:func:`unresolved_modes`);
+    ``refused`` maps each step left out for its modes to the reasons."""
     settings = study.config.pilot
     reference = study.scenario_numerics(variant)
-    fixed = study.fixed[variant]
     spec = study.variant_scenario(variant).spec()
     steps = [reference.dt]
-    if "sim.dt" not in fixed and spec.rtol is None:
+    if "sim.dt" not in study.fixed[variant] and spec.rtol is None:
         for factor in settings.step_factors:
             dt = reference.dt * factor
             ratio = spec.period / dt
@@ -293,9 +342,41 @@ def candidates(study: Study, variant: int) -> list[Numerics]:
             if draw.key == "plant.motor_tau":
                 taus = [draw.absolute_support(tau)[0] for tau in taus]
         steps = [dt for dt in steps if dt <= min(taus)]
-    precisions = [reference.precision]
-    if "sim.precision" not in fixed:
-        precisions = sorted({*settings.precisions, reference.precision})
+    refused = {}
+    if len(steps) > 1:
+        modes = fast_modes(study, variant)
+        for dt in steps[1:]:
+            reasons = unresolved_modes(study, variant, dt, modes)
+            if reasons:
+                refused[dt] = reasons
+    return [dt for dt in steps if dt not in refused], refused
+
+
+def _precisions(study: Study, variant: int) -> list[int]:
+    reference = study.scenario_numerics(variant)
+    if "sim.precision" in study.fixed[variant]:
+        return [reference.precision]
+    return sorted({*study.config.pilot.precisions, reference.precision})
+
+
+def refused_row(variant: str, numerics: Numerics, cost: float, reasons: list[str]) -> CandidateRow:
+    """The table's line for a candidate left out before any trajectory ran."""
+    nan = float("nan")
+    return CandidateRow(
+        variant=variant, dt=numerics.dt, precision=numerics.precision, cost=cost, pairs=0,
+        ref_only=0, candidate_only=0, p_value=nan, rate_shift=nan, worst_point_shift=nan,
+        boundary_points=0, extra_divergences=0, reasons=list(reasons),
+    )  # fmt: skip
+
+
+def candidates(study: Study, variant: int) -> list[Numerics]:
+    """The variant's cheaper settings, cheapest first (:func:`relative_cost`): each step of
+    :func:`candidate_steps` at each precision of ``pilot.precisions``; a numeric key the study
+    fixes stays the reference's."""
+    reference = study.scenario_numerics(variant)
+    spec = study.variant_scenario(variant).spec()
+    steps, _ = candidate_steps(study, variant)
+    precisions = _precisions(study, variant)
     options = {Numerics(dt, precision) for dt in steps for precision in precisions} - {reference}
     costs = {n: relative_cost(n, reference, spec.period) for n in options}
     return sorted((n for n in options if costs[n] < 1.0), key=lambda n: (costs[n], -n.dt))
@@ -354,10 +435,24 @@ def run_pilot(study: Study, devices, chunk_size: int, log=print) -> PilotResult:
         if not settings.enabled:
             numerics[label], reasons[label] = reference, "pilot off"
             continue
+        period = study.variant_scenario(variant).spec().period
+        _, refused = candidate_steps(study, variant)
+        for dt, why in refused.items():
+            for precision in _precisions(study, variant):
+                numeric = Numerics(dt, precision)
+                rows.append(refused_row(label, numeric, relative_cost(numeric, reference, period),
+                                        why))  # fmt: skip
+                log(f"pilot: {label}: {numeric.label()} not tried ({'; '.join(why)})")
+        unresolved = unresolved_modes(study, variant, reference.dt)
+        if unresolved:
+            log(f"pilot: {label}: warning: the reference step leaves a fast mode unresolved "
+                f"({'; '.join(unresolved)})")  # fmt: skip
         options = candidates(study, variant)
         if not options:
             fixed = study.fixed[variant]
             why = "fixed by the study" if fixed else "no cheaper setting to try"
+            if refused and not fixed:
+                why = "no cheaper step resolves the loop's fast modes"
             numerics[label], reasons[label] = reference, why
             continue
         n_points, seeds = pilot_size(study, variant)
@@ -378,7 +473,6 @@ def run_pilot(study: Study, devices, chunk_size: int, log=print) -> PilotResult:
         ref = _evaluate(study, points, seeds, reference, devices, chunk_size)
         trajectories += pairs
         ok_ref = _successes(study, ref, noise_std)
-        period = study.variant_scenario(variant).spec().period
         numerics[label], reasons[label] = reference, "the reference: no candidate was accepted"
         for candidate in options:
             cand = _evaluate(study, points, seeds, candidate, devices, chunk_size)

@@ -12,6 +12,7 @@ from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ..settings import setting
@@ -76,12 +77,19 @@ class AbstractSwitching(eqx.Module):
     @abc.abstractmethod
     def __call__(self, sigma, k0): ...
 
+    def slope(self, k0) -> float | None:
+        r"""$\mathrm{sw}'(0)$, the slope of the law at $\sigma = 0$ (None: discontinuous)."""
+        return float(k0)
+
 
 class Sign(AbstractSwitching):
     r"""$\mathrm{sign}(\sigma)$: the discontinuous law of eqs. (21)-(22)."""
 
     def __call__(self, sigma, k0):
         return jnp.sign(sigma)
+
+    def slope(self, k0) -> None:
+        return None
 
 
 class Tanh(AbstractSwitching):
@@ -230,6 +238,20 @@ class AbstractController(eqx.Module):
             return None
         return jnp.zeros((4, *jnp.shape(eps_psi)[1:]), jnp.result_type(eps_psi))
 
+    def reaching_modes(self, gains: ControllerGains) -> dict[str, complex]:
+        r"""The eigenvalues of the reaching law linearised at $\sigma = 0$ (concrete gains):
+        $\dot\sigma = -k\,\mathrm{sw}(\sigma)$ gives $-k\,\mathrm{sw}'(0)$ ($-k k_0$ for
+        tanh and sat), on the position surfaces and on the yaw surface; none for the
+        discontinuous sign. A fixed-step solver integrates these modes only if $h\lambda$ lies
+        in its stability region (:meth:`~quadjax.simulation.solvers.Tableau.stability_limit`)."""
+        slope = self.switching.slope(gains.k0)
+        if slope is None:
+            return {}
+        return {
+            "position surfaces (k_xi k0)": complex(-float(gains.k_xi) * slope),
+            "yaw surface (k_psi k0)": complex(-float(gains.k_psi) * slope),
+        }
+
     @abc.abstractmethod
     def law(
         self, eps_xi, eps_psi, internal, gains: ControllerGains, output_error=None
@@ -278,6 +300,18 @@ class SuperTwisting(AbstractController):
 
     switching: AbstractSwitching
     has_internal_state: ClassVar[bool] = True
+
+    def reaching_modes(self, gains: ControllerGains) -> dict[str, complex]:
+        r"""Linearised at $\sigma = v = 0$, $\sqrt{|\sigma|}\,\mathrm{sw}(\sigma)$ has slope 0,
+        so $\dot\sigma = v$, $\dot v = -k_2\,\mathrm{sw}'(0)\,\sigma$: an undamped pair
+        $\pm i\sqrt{k_2 k_0}$ on each surface (none for sign)."""
+        slope = self.switching.slope(gains.k0)
+        if slope is None:
+            return {}
+        return {
+            "position surfaces (k2_xi k0)": 1j * np.sqrt(float(gains.k2_xi) * slope),
+            "yaw surface (k2_psi k0)": 1j * np.sqrt(float(gains.k2_psi) * slope),
+        }
 
     def law(self, eps_xi, eps_psi, internal, gains, output_error=None):
         sigma = sliding_surfaces(eps_xi, eps_psi, gains)

@@ -215,6 +215,19 @@ class AbstractObserver(eqx.Module):
         grows like $\Theta^{2n-1}$: entries past $10^6$ at $\Theta = 16$)."""
         return state
 
+    def error_modes(self, gains: ObserverGains) -> dict[str, complex]:
+        """The eigenvalues of the estimation error's linear dynamics (concrete gains), where
+        known in closed form: the fast modes a fixed step must resolve. None by default (the
+        EKF's follow its covariance)."""
+        return {}
+
+
+def high_gain_error_modes(gains: ObserverGains) -> dict[str, complex]:
+    r"""Every block's error poles at $-\Theta$: :func:`high_gain_observer_gain` by
+    construction, and the steady state of eq. (8) ($S_\Theta^{-1}C^T$ has the same binomial
+    entries)."""
+    return {"observer error (Theta)": complex(-float(gains.theta))}
+
 
 class RiccatiObserver(AbstractObserver):
     r"""The paper's high-gain observer (eq. 7) in canonical coordinates, gain from eq. (8).
@@ -237,6 +250,9 @@ class RiccatiObserver(AbstractObserver):
 
     def bounded_part(self, state):
         return state.Z_hat
+
+    def error_modes(self, gains):
+        return high_gain_error_modes(gains)
 
 
 class HighGainState(eqx.Module):
@@ -278,3 +294,6 @@ class HighGainObserver(AbstractObserver):
 
     def in_domain(self, state):
         return canonical_in_domain(state.Z_hat)
+
+    def error_modes(self, gains):
+        return high_gain_error_modes(gains)

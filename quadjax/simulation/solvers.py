@@ -23,6 +23,7 @@ reverse pass would multiply again, so that it compiles faster at the same speed
 from __future__ import annotations
 
 import functools
+import itertools
 import operator
 from dataclasses import dataclass
 from typing import ClassVar
@@ -56,6 +57,48 @@ class Tableau:
         r"""Each stage after the first is evaluated at $y_0 + h\,a_{i,i-1} k_{i-1}$ (Euler, Heun,
         the classical RK4): the stages can run in a loop carrying one stage."""
         return all(not any(row[:-1]) for row in self.a_lower)
+
+    def stability_coefficients(self) -> np.ndarray:
+        r"""Coefficients of the stability polynomial, lowest power first:
+        $R(z) = 1 + \sum_{k \ge 1} z^k\, b^T A^{k-1} \mathbb 1$ (a step maps $y' = \lambda y$ to
+        $y_1 = R(h\lambda)\, y_0$; for an explicit method $A$ is nilpotent and $R$ a polynomial
+        of degree at most the stage count)."""
+        stages = len(self.b)
+        a = np.zeros((stages, stages))
+        for i, row in enumerate(self.a_lower, start=1):
+            a[i, : len(row)] = row
+        coefficients, power = [1.0], np.ones(stages)
+        for _ in range(stages):
+            coefficients.append(float(np.asarray(self.b) @ power))
+            power = a @ power
+        return np.asarray(coefficients)
+
+    def stability_function(self, z):
+        """$R(z)$ (:meth:`stability_coefficients`) at complex ``z``."""
+        return np.polynomial.polynomial.polyval(
+            np.asarray(z, complex), self.stability_coefficients()
+        )
+
+    def stability_limit(self, direction: complex = -1.0) -> float:
+        r"""The largest $r$ with $|R(s\,d)| \le 1$ for every $s \in (0, r]$ along the unit
+        direction $d$ of ``direction`` (0 where even the smallest step amplifies): 2.785 on the
+        negative real axis and $2\sqrt 2$ on the imaginary axis for the classical RK4, 2 and 0
+        for Euler. The first positive root of the polynomial $q(s) = |R(s\,d)|^2 - 1$ at which
+        $q$ turns positive."""
+        d = complex(direction) / abs(complex(direction))
+        c = self.stability_coefficients()
+        q = np.zeros(2 * len(c) - 1)
+        for j, k in itertools.product(range(len(c)), repeat=2):
+            q[j + k] += c[j] * c[k] * (d**j * np.conj(d) ** k).real
+        q[0] -= 1.0
+        scale = np.abs(q).max()
+        low = next(n for n in range(1, len(q)) if abs(q[n]) > 1e-12 * scale)
+        if q[low] > 0:
+            return 0.0
+        roots = np.roots(q[low:][::-1])
+        positive = sorted(r.real for r in roots if abs(r.imag) < 1e-9 and r.real > 0)
+        value = lambda s: np.polynomial.polynomial.polyval(s, q)  # noqa: E731
+        return float(next((r for r in positive if value(r * (1 + 1e-7)) > 0), np.inf))
 
     @property
     def fsal(self) -> bool:

@@ -164,6 +164,60 @@ def test_lagged_motors_keep_the_step_at_or_below_their_time_constant():
     assert max(n.dt for n in pilot.candidates(lagged, 0)) == 0.005
 
 
+def test_a_step_that_leaves_a_sliding_mode_unstable_is_not_tried():
+    """tanh(k0 sigma) linearises the reaching law to sigma' = -k k0 sigma: RK4 amplifies it once
+    k k0 h passes 2.785 (its real stability limit), so k_xi = 40, k0 = 10 refuses 10 ms (4.0)
+    and keeps 5 ms (2.0); the margin 0.9 refuses k_xi = 27 at 10 ms (2.7 > 2.51), margin 1
+    keeps it. Sign switching has no linear reaching mode; super-twisting with tanh has
+    +-i sqrt(k2 k0) on each surface; the Riccati observer's error poles sit at -Theta."""
+    base = {"name": "s", "base": "paper.yaml", "axes": {"controller.k_xi": [10.0, 40.0]}}
+    stiff = load_study(base)
+    assert pilot.fast_modes(stiff, 0) == {"position surfaces (k_xi k0)": -400,
+                                          "yaw surface (k_psi k0)": -100,
+                                          "observer error (Theta)": -2}  # fmt: skip
+    steps, refused = pilot.candidate_steps(stiff, 0)
+    assert steps == [0.0025, 0.005] and list(refused) == [0.01]
+    assert refused[0.01] == [
+        "position surfaces (k_xi k0): h|lambda| = 4 > 0.9 x RK4's stability limit 2.79"
+    ]
+    assert {n.dt for n in pilot.candidates(stiff, 0)} == {0.0025, 0.005}
+    near = {**base, "axes": {"controller.k_xi": [27.0]}}
+    assert 0.01 in pilot.candidate_steps(load_study(near), 0)[1]
+    assert (
+        0.01
+        in pilot.candidate_steps(load_study({**near, "pilot": {"stability_margin": 1.0}}), 0)[0]
+    )
+    sign = load_study(base, ["controller.switching=sign"])
+    assert list(pilot.fast_modes(sign, 0)) == ["observer error (Theta)"]
+    twisting = load_study(base, ["controller.kind=super_twisting", "controller.k2_xi=40"])
+    modes = pilot.fast_modes(twisting, 0)
+    assert modes["position surfaces (k2_xi k0)"] == pytest.approx(20j)
+    assert modes["yaw surface (k2_psi k0)"] == pytest.approx(10j)
+    # an adaptive box is judged at its corners, not only at its initial design
+    box = load_study({"name": "a", "base": "paper.yaml", "n_seeds": 4, "adaptive": {
+        "axes": {"controller.k_xi": {"bounds": [3, 60], "scale": "log"},
+                 "observer.theta": {"bounds": [0.5, 8], "scale": "log"}},
+        "initial": 4, "budget": 64}})  # fmt: skip
+    assert pilot.fast_modes(box, 0)["position surfaces (k_xi k0)"] == pytest.approx(-600)
+    assert pilot.candidate_steps(box, 0)[0] == [0.0025]
+
+
+def test_refused_steps_are_in_the_pilots_table_without_a_trajectory():
+    """With the only cheaper step refused and the precision fixed, nothing is run: the table
+    says which candidate was left out and why, and the variant keeps its reference."""
+    doc = {"name": "r", "base": "paper.yaml", "axes": {"controller.k_xi": [10.0, 40.0]},
+           "n_seeds": 256, "pilot": {"step_factors": [4], "precisions": [64]}}  # fmt: skip
+    result = pilot.run_pilot(load_study(doc), devices=None, chunk_size=64, log=lambda line: None)
+    assert result.trajectories == 0
+    assert result.numerics == {"base": {"sim.dt": 0.0025, "sim.precision": 64}}
+    assert result.reasons["base"] == "no cheaper step resolves the loop's fast modes"
+    (row,) = result.rows
+    assert (row.dt, row.pairs, row.accepted) == (0.01, 0, False)
+    assert "position surfaces" in row.reasons[0]
+    assert "not tried (position surfaces" in result.lines()[0]
+    assert row.reasons[0] in result.csv()
+
+
 def test_a_bad_pilot_setting_or_numerics_label_is_named_in_one_line():
     base = {"name": "b", "axes": {"observer.theta": [1, 2]}}
     with pytest.raises(

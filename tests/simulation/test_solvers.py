@@ -210,3 +210,35 @@ def test_the_stage_loops_refuse_a_tableau_with_a_longer_history():
         stage_loop_solve(SOLVERS["bosh3"].tableau, field, Y0, None, 1.0, 4)
     with pytest.raises(ValueError, match="chain"):
         solve_keeping_stage_inputs(SOLVERS["bosh3"].tableau, field, Y0, None, 1.0, 4)
+
+
+@pytest.mark.parametrize("name", list(SOLVERS))
+def test_the_stability_function_is_one_step_on_a_linear_mode(name):
+    """R(z) from the tableau against one step of the solver itself on y' = lam y, complex lam as
+    the real system [[a, -b], [b, a]]: the step maps (1, 0) to (Re R, Im R)."""
+    method = SOLVERS[name]
+    for z in (-0.7, -2.5, 0.3 + 1.9j, -1.2 - 0.8j):
+        matrix = jnp.array([[z.real, -z.imag], [z.imag, z.real]])
+        step = fixed_step_solve(method.fixed_step_solver(), lambda t, y, m: m @ y,
+                                jnp.array([1.0, 0.0]), matrix, 1.0, 1)  # fmt: skip
+        expected = method.tableau.stability_function(z)
+        np.testing.assert_allclose(step, [expected.real, expected.imag], rtol=1e-13, atol=1e-14)
+
+
+def test_stability_limits_in_closed_form():
+    """Euler |1 + z| <= 1: 2 on the negative real axis, nothing of the imaginary one; Heun the
+    same (1 - x + x^2/2 = 1 at x = 2, |R(iy)|^2 = 1 + y^4/4); RK4: |R(iy)|^2 = 1 - y^6/72 + y^8/576
+    gives 2 sqrt 2, and its real limit is where R(-x), past its minimum, climbs back to 1."""
+    euler, heun, rk4 = (SOLVERS[n].tableau for n in ("euler", "heun", "rk4"))
+    np.testing.assert_allclose(
+        rk4.stability_coefficients(), [1, 1, 1 / 2, 1 / 6, 1 / 24], rtol=1e-15
+    )
+    assert euler.stability_limit() == pytest.approx(2.0, rel=1e-12)
+    assert heun.stability_limit() == pytest.approx(2.0, rel=1e-12)
+    assert euler.stability_limit(1j) == 0.0 and heun.stability_limit(1j) == 0.0
+    assert rk4.stability_limit(1j) == pytest.approx(2 * np.sqrt(2), rel=1e-12)
+    x = rk4.stability_limit(-1.0)
+    assert 2.78 < x < 2.79 and rk4.stability_function(-x) == pytest.approx(1.0, abs=1e-12)
+    assert abs(rk4.stability_function(-0.99 * x)) < 1 < abs(rk4.stability_function(-1.01 * x))
+    # a direction is taken as a unit vector
+    assert rk4.stability_limit(-400.0) == x
