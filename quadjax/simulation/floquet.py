@@ -133,17 +133,26 @@ def linearise(params: ClosedLoopParams, spec: SimSpec, settle_periods: int,
     def F(vector):
         return flatten_state(step(unflatten_state(vector, like)))
 
-    def newton(_, x):
-        J = jax.jacfwd(F)(x)
-        return x - jnp.linalg.solve(J - jnp.eye(len(x), dtype=x.dtype), F(x) - x)
+    def with_value(x):
+        value = F(x)
+        return value, value
 
-    x = jax.lax.fori_loop(0, newton_steps, newton, flatten_state(state))
-    J = jax.jacfwd(F)(x)
+    def newton(i, carry):
+        # F and its Jacobian from one forward-mode pass; the last pass only evaluates (the
+        # program holds one copy of the map's JVP)
+        x, _, _ = carry
+        J, value = jax.jacfwd(with_value, has_aux=True)(x)
+        step = jnp.linalg.solve(J - jnp.eye(len(x), dtype=x.dtype), value - x)
+        return jnp.where(i < newton_steps, x - step, x), J, value
+
+    x0 = flatten_state(state)
+    empty = (x0, jnp.zeros((len(x0), len(x0)), x0.dtype), x0)
+    x, J, value = jax.lax.fori_loop(0, newton_steps + 1, newton, empty)
     equilibrium = unflatten_state(x, like)
     xi_ref, psi_ref = reference_derivatives(0.0, params.reference, spec.reference)
     X = equilibrium.X
     offset = jnp.linalg.norm(X[0:3] - xi_ref[0]) + jnp.abs(X[8] - psi_ref[0])
-    return Linearisation(equilibrium, J, jnp.max(jnp.abs(F(x) - x)), offset)
+    return Linearisation(equilibrium, J, jnp.max(jnp.abs(value - x)), offset)
 
 
 def map_of_flat(params: ClosedLoopParams, spec: SimSpec, like: ClosedLoopState,
@@ -159,14 +168,24 @@ def map_of_flat(params: ClosedLoopParams, spec: SimSpec, like: ClosedLoopState,
     return mapped
 
 
-@partial(jax.jit, static_argnums=(1,))
+_linearise_point = jax.jit(linearise, static_argnums=(1,))
+
+
 def linearise_batch(params: ClosedLoopParams, spec: SimSpec, settle_periods,
                     hold_reference=False) -> Linearisation:  # fmt: skip
-    """:func:`linearise` of a batch of points (a leading axis on every leaf), compiled once per
-    ``spec`` and batch size (``settle_periods`` and ``hold_reference`` are traced)."""
-    return jax.vmap(lambda p: linearise(p, spec, settle_periods, hold_reference=hold_reference))(
-        params
-    )
+    """:func:`linearise` of a batch of points (a leading axis on every leaf), stacked.
+
+    Each point runs one compiled single-point program, one per ``spec`` whatever the batch size
+    (``settle_periods`` and ``hold_reference`` are traced): a vmapped Jacobian traces several
+    times slower, and a batched program would compile again for every batch size, while the
+    certificate's run time is small beside its compilation."""
+    size = len(jax.tree.leaves(params)[0])
+    found = [
+        _linearise_point(jax.tree.map(lambda leaf, i=i: leaf[i], params), spec, settle_periods,
+                         hold_reference=hold_reference)  # fmt: skip
+        for i in range(size)
+    ]
+    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *found)
 
 
 @partial(jax.jit, static_argnums=(2,))
@@ -228,11 +247,14 @@ def level_set_estimate(batched_map: Callable, x_star: np.ndarray, S: np.ndarray,
     passed = 0  # levels passed so far, from the smallest
     for start in range(0, len(levels), group):  # a few levels at a time, up to a failure
         chunk = levels[start : start + group]
-        deltas = np.concatenate([np.sqrt(c) * along for c in chunk])
+        # a short last group is padded with its last level: one batch shape, one program
+        padded = np.concatenate([chunk, np.repeat(chunk[-1:], group - len(chunk))])
+        deltas = np.concatenate([np.sqrt(c) * along for c in padded])
         mapped = np.asarray(batched_map(x_star + deltas)) - x_star
         before = np.einsum("ni,ij,nj->n", deltas, S, deltas)
         after = np.einsum("ni,ij,nj->n", mapped, S, mapped)
-        passes = (np.isfinite(after) & (after < before)).reshape(len(chunk), directions).all(1)
+        passes = (np.isfinite(after) & (after < before)).reshape(group, directions).all(1)
+        passes = passes[: len(chunk)]
         passed += len(chunk) if passes.all() else int(np.argmin(passes))
         if not passes.all():
             break
