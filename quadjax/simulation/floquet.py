@@ -181,8 +181,12 @@ def linearise_batch(params: ClosedLoopParams, spec: SimSpec, settle_periods,
     certificate's run time is small beside its compilation."""
     size = len(jax.tree.leaves(params)[0])
     found = [
-        _linearise_point(jax.tree.map(lambda leaf, i=i: leaf[i], params), spec, settle_periods,
-                         hold_reference=hold_reference)  # fmt: skip
+        _linearise_point(
+            jax.tree.map(lambda leaf, i=i: leaf[i], params),
+            spec,
+            settle_periods,
+            hold_reference=hold_reference,
+        )
         for i in range(size)
     ]
     return jax.tree.map(lambda *leaves: jnp.stack(leaves), *found)
