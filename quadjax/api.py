@@ -308,7 +308,8 @@ def plot(
       one-period map's spectral radius at the reference and a sampled level set,
       :func:`quadjax.engine.certificates.local_certificate_table`) and write
       ``RESULTS/certificate.csv`` (kept, and reused while the study's hash is unchanged); the
-      success heatmaps mark the locally stable cells.
+      success heatmaps mark the locally stable cells. An adaptive map gets it at every point,
+      without level sets, beside the point's seeds and decisions (:func:`adaptive_certificate`).
     - ``**thresholds``: success thresholds overriding the study's.
 
     **Returns:** ``{"figures": [...], "report": path, "theorem1": table or None,
@@ -322,10 +323,7 @@ def plot(
     results = Path(results)
     ds = open_sweep(results)
     if "adaptive" in ds.attrs:
-        if certificate:
-            raise ResultsError(f"{results}: --certificate reads a grid's points; an adaptive map "
-                               "has none")  # fmt: skip
-        return _plot_adaptive(results, ds, where, levels, fmt, theorem1)
+        return _plot_adaptive(results, ds, where, levels, fmt, theorem1, certificate)
     check_plot_options(ds, x, y, metric, where, levels, confidence, fmt)  # before writing
     theorem1_result = summary = None
     if theorem1:
@@ -379,7 +377,8 @@ def _recovery_caption(table) -> str:
     return text
 
 
-def _plot_adaptive(results: Path, ds: xr.Dataset, where, levels, fmt, theorem1) -> dict:
+def _plot_adaptive(results: Path, ds: xr.Dataset, where, levels, fmt, theorem1,
+                   certificate=False) -> dict:  # fmt: skip
     """The figures and report of an adaptive map (:mod:`quadjax.plotting.adaptive`)."""
     from .analysis.cells import SelectionError
     from .analysis.region import adaptive_section
@@ -402,14 +401,64 @@ def _plot_adaptive(results: Path, ds: xr.Dataset, where, levels, fmt, theorem1) 
                                  f"[{low:g}, {high:g}]")  # fmt: skip
     chosen = [level for level in levels if level in adaptive.levels] or adaptive.levels
     made = plot_adaptive(ds, results / "figures", chosen, where, fmt)
+    table = local = summary = None
+    if certificate:
+        table, local, summary = adaptive_certificate(results, ds, adaptive)
     report = write_report(ds, results / "report.html", made, pilot=read_pilot(results),
-                          adaptive=json.loads(ds.attrs["adaptive"]))  # fmt: skip
+                          adaptive=json.loads(ds.attrs["adaptive"]), local=local,
+                          local_summary=summary)  # fmt: skip
     return {
         "figures": [path for path, _ in made],
         "report": report,
         "theorem1": None,
-        "certificate": None,
+        "certificate": table,
     }
+
+
+def adaptive_certificate(results: Path, ds: xr.Dataset, adaptive, level: float = 0.9):
+    """An adaptive map's ``RESULTS/certificate.csv`` (computed, or reused for the same study
+    hash): each point's certificate (no level sets) beside its seeds, successes and decisions;
+    a count table of certified points by their decision at ``level``, and a summary sentence."""
+    import pandas as pd
+
+    from .engine.adaptive import points_table
+    from .engine.certificates import CERTIFICATE_VERSION, adaptive_certificate_table
+
+    path = results / "certificate.csv"
+    marker = results / ".certificate.hash"
+    study_hash = f"{ds.attrs.get('study_hash', '')} certificate-{CERTIFICATE_VERSION}"
+    points = points_table(ds, adaptive)
+    if path.exists() and marker.exists() and marker.read_text() == study_hash:
+        table = pd.read_csv(path, keep_default_na=False, na_values=[""])
+        table["not_applicable"] = table["not_applicable"].fillna("")
+    else:
+        values = {key: points[key].to_numpy() for key in adaptive.axes}
+        table = adaptive_certificate_table(load_study(results / "study.yaml"), values)
+        marker.unlink(missing_ok=True)
+    for column in points.columns:
+        if column not in adaptive.axes:
+            table[column] = points[column].to_numpy()
+    table.to_csv(path, index=False)
+    marker.write_text(study_hash)
+    stable = table["locally_stable"].astype(bool)
+    applicable = table["not_applicable"] == ""
+    decision = f"label_{level:g}" if f"label_{level:g}" in table else None
+    counts = None
+    sentence = (
+        f"The local certificate (no level sets) holds at {int(stable.sum())} of {len(table)} "
+        f"points of the map; {int((applicable & ~stable).sum())} applicable points are not "
+        f"locally stable, {int((~applicable).sum())} not applicable"
+    )
+    if decision is not None:
+        counts = (table.assign(certified=stable).groupby([decision, "certified"]).size()
+                  .unstack(fill_value=0).reset_index())  # fmt: skip
+        counts.columns = [str(c) for c in counts.columns]
+        holds = table[decision] == "holds"
+        fails = table[decision] == "fails"
+        sentence += (f". Of the {int(holds.sum())} points decided to succeed at least "
+                     f"{level:.0%} of the time it certifies {int((stable & holds).sum())}, of the "
+                     f"{int(fails.sum())} decided below, {int((stable & fails).sum())}")  # fmt: skip
+    return table, counts, sentence + "."
 
 
 def _unread_axes(results: Path) -> dict[str, list[str]]:

@@ -342,7 +342,8 @@ def plot(
         typer.Option(
             "--certificate",
             help="Evaluate the local certificate (one-period "
-            "map at the reference) at every grid point: RESULTS/certificate.csv.",
+            "map at the reference) at every grid point (every point of an adaptive map, without "
+            "level sets): RESULTS/certificate.csv.",
         ),
     ] = False,
 ) -> None:

@@ -63,7 +63,7 @@ STUDIES = {
     ),
     "actuators": ({"x": "plant.motor_tau", "y": "plant.omega_max", "certificate": True}, False),
     # an adaptive map: its figures are every pair of its axes
-    "region_4d": ({}, False),
+    "region_4d": ({"certificate": True}, False),
     # the sensor rate (variants) against Theta, the certificate beside the empirical success
     "sensor_rate": (
         {

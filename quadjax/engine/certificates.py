@@ -138,10 +138,17 @@ def _at_reference(point) -> bool:
 def _variant_certificates(study: Study, variant: int, params, settle_seconds: float,
                           level_sets: bool, directions: int) -> dict[int, dict]:  # fmt: skip
     """The local certificate of each grid point of one variant (point index -> columns)."""
+    return _certificates(study.variant_spec(variant), params, list(study.variant_points(variant)),
+                         settle_seconds, level_sets, directions)  # fmt: skip
+
+
+def _certificates(spec, params, points: list[int], settle_seconds: float, level_sets: bool,
+                  directions: int) -> dict[int, dict]:  # fmt: skip
+    """The local certificate of the rows ``points`` of ``params`` (stacked parameters of one
+    design, ``spec``): row index -> columns."""
     from ..simulation import floquet
 
-    spec = certificate_spec(study.variant_spec(variant))
-    points = list(study.variant_points(variant))
+    spec = certificate_spec(spec)
     reason = local_not_applicable(spec)
     gusty = np.asarray(params.disturbance.gust_intensity)[points] > 0
     out = {p: _empty_certificate(reason or ("gusts: the loop is not autonomous" if gust else ""))
@@ -205,6 +212,29 @@ def _variant_certificates(study: Study, variant: int, params, settle_seconds: fl
     for p, first in todo:
         out[p] = dict(out[first])
     return out
+
+
+def adaptive_certificate_table(study: Study, values: dict[str, np.ndarray],
+                               settle_seconds: float = SETTLE_SECONDS, level_sets: bool = False,
+                               directions: int = 64):  # fmt: skip
+    """The local certificate at each point of an adaptive map (``values``: each axis key to the
+    points' values, as ``points.csv`` gives them), as a ``pandas.DataFrame``: the axis values
+    and the columns of :func:`local_certificate_table`. Level sets are off by default (a map
+    has thousands of points); points that differ only in what the certificate does not read
+    (the initial-error size) share one linearisation."""
+    import pandas as pd
+
+    from ..config.adaptive import to_unit
+    from .adaptive import point_scenarios, stack_params
+
+    unit = to_unit(study.adaptive, values)
+    scenarios, _ = point_scenarios(study, unit)
+    params = stack_params([scenario.params(array=np.asarray) for scenario in scenarios])
+    columns = _certificates(study.variant_spec(0), params, list(range(len(scenarios))),
+                            settle_seconds, level_sets, directions)  # fmt: skip
+    axes = {key: np.asarray(column, float) for key, column in values.items()}
+    return pd.DataFrame([{**{key: float(column[i]) for key, column in axes.items()}, **columns[i]}
+                         for i in range(len(scenarios))])  # fmt: skip
 
 
 def local_certificate_table(study: Study, settle_seconds: float = SETTLE_SECONDS,

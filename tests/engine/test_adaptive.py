@@ -8,6 +8,7 @@ import textwrap
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 from scipy import stats
 
 import quadjax
@@ -15,6 +16,7 @@ from quadjax.config.adaptive import to_unit
 from quadjax.config.files import ConfigError
 from quadjax.config.study import load_study
 from quadjax.engine.adaptive import MapState, initial_unit, plan_round
+from quadjax.engine.certificates import local_certificate_table
 from quadjax.engine.runner import run_sweep
 
 from ..helpers import subprocess_env
@@ -209,6 +211,25 @@ def test_plot_draws_a_map_and_its_report(map_folder):
     assert "Adaptive map: the budget and where it went" in page
     with pytest.raises(quadjax.SelectionError, match="--where sensor.noise_std=0.3: outside"):
         quadjax.plot(map_folder, where={"sensor.noise_std": 0.3})
+
+
+def test_the_certificate_of_a_map_is_that_of_a_grid_point_at_its_values(map_folder):
+    """Neither axis (the initial-error size, the noise) is read by the certificate, so every
+    point of the map shares the certificate of the design itself: that of a one-point grid
+    study of the same scenario, to rounding."""
+    made = quadjax.plot(map_folder, certificate=True)
+    table = made["certificate"]
+    ds = quadjax.open_results(map_folder)
+    assert len(table) == ds.sizes["point"] and table["locally_stable"].all()
+    np.testing.assert_allclose(table["initial_error.magnitude"], ds["initial_error.magnitude"])
+    assert (table["successes"] == ds["successes"].values).all()
+    doc = yaml.safe_load(textwrap.dedent(STUDY))
+    grid = load_study({"name": "one", "scenario": doc["scenario"], "n_seeds": 1, "pilot": False,
+                       "axes": {"sensor.noise_std": [0.0]}})  # fmt: skip
+    row = local_certificate_table(grid, level_sets=False).iloc[0]
+    np.testing.assert_allclose(table["spectral_radius"], row["spectral_radius"], rtol=1e-12)
+    assert (map_folder / "certificate.csv").is_file()
+    assert "The local certificate (no level sets) holds at" in made["report"].read_text()
 
 
 # -- the planner on synthetic outcomes (no simulation) ------------------------------------------
