@@ -519,7 +519,7 @@ def theorem1_table(results: Path, ds: xr.Dataset, level: float = 0.9):
     import pandas as pd
 
     from .analysis.theorem1 import certified_table
-    from .engine.certificates import theorem1_quantities
+    from .engine.certificates import theorem1_evaluations
 
     path = results / "theorem1.csv"
     marker = results / ".theorem1.hash"
@@ -528,8 +528,7 @@ def theorem1_table(results: Path, ds: xr.Dataset, level: float = 0.9):
         table = pd.read_csv(path)
     else:
         study = load_study(results / "study.yaml")
-        noisy = certified_table(study, theorem1_quantities(study, noise=True))
-        quiet = certified_table(study, theorem1_quantities(study, noise=False))
+        noisy, quiet = (certified_table(study, values) for values in theorem1_evaluations(study))
         table = noisy.copy()
         for column in ("gamma_theta", "G", "certified", "success_rate"):
             table[f"{column}_noise_free"] = quiet[column].values

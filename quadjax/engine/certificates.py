@@ -22,9 +22,16 @@ def theorem1_quantities(study: Study, noise: bool = True, batch: int = 64) -> di
     """Theorem 1's quantities of every trajectory of a study, shaped (grid..., seed).
 
     With ``noise=False`` the same draws are simulated without sensor noise, as the proof
-    assumes. The trajectories run at the scenario's step and precision (not a pilot's choice). Also returns their ``success`` under the study's criterion, so that the certificate
-    can be compared with what happened. ``batch`` trajectories run at a time.
+    assumes. The trajectories run at the scenario's step and precision (not a pilot's choice).
+    Also returns their ``success`` under the study's criterion, so that the certificate can be
+    compared with what happened. ``batch`` trajectories run at a time.
     """
+    return theorem1_evaluations(study, (noise,), batch)[0]
+
+
+def theorem1_evaluations(study: Study, noises=(True, False), batch: int = 64) -> list[dict]:
+    """:func:`theorem1_quantities` for each setting of ``noises``, through one compiled
+    program (the noise is a parameter, not part of the program)."""
     if study.n_variants > 1:
         raise NotApplicable(
             "Theorem 1 is evaluated on a study of one design; this one compares "
@@ -38,8 +45,7 @@ def theorem1_quantities(study: Study, noise: bool = True, batch: int = 64) -> di
     study = study.with_numerics({label: study.scenario_numerics(v)
                                  for v, label in enumerate(study.labels)})  # fmt: skip
     params = stacked_params(study)
-    if not noise:
-        params = eqx.tree_at(lambda p: p.noise_std, params, np.zeros_like(params.noise_std))
+    quiet = eqx.tree_at(lambda p: p.noise_std, params, np.zeros_like(params.noise_std))
 
     def outputs(result, params):
         values = dict(jax.vmap(certificate)(result.trajectory, params))
@@ -52,12 +58,16 @@ def theorem1_quantities(study: Study, noise: bool = True, batch: int = 64) -> di
     evaluator = TrajectoryEvaluator(
         study, jax.local_devices()[:1], batch, outputs=outputs, save_trajectory=True, params=params
     )
-    values = evaluator.evaluate_all()
-    outcomes = {name: values.pop(name).ravel() for name in CRITERION_INPUTS}
-    noise_std = values.pop(NOISE_VARIABLE).ravel()
     criterion = study.success_criterion()
-    success = np.asarray(criterion.evaluate(outcomes, noise_std)).reshape(values["G"].shape)
-    return {**values, "success": success}
+    evaluations = []
+    for noise in noises:
+        evaluator.params = params if noise else quiet  # the same compiled program
+        values = evaluator.evaluate_all()
+        outcomes = {name: values.pop(name).ravel() for name in CRITERION_INPUTS}
+        noise_std = values.pop(NOISE_VARIABLE).ravel()
+        success = np.asarray(criterion.evaluate(outcomes, noise_std)).reshape(values["G"].shape)
+        evaluations.append({**values, "success": success})
+    return evaluations
 
 
 # --- The local certificate: the one-period map's spectral radius at the reference ---

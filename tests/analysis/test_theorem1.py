@@ -86,15 +86,14 @@ def test_lipschitz_constant_from_autodiff_matches_finite_differences():
 @pytest.mark.slow
 def test_theorem1_on_a_small_study(tmp_path):
     from quadjax.analysis.theorem1 import certified_table
-    from quadjax.engine.certificates import theorem1_quantities as evaluate_study
+    from quadjax.engine.certificates import theorem1_evaluations
 
     study = quadjax.load_study({
         "name": "t1", "scenario": {"sim.t_final": 2.0, "metrics.transient": 1.0},
         "axes": {"observer.theta": [1.0, 3.0], "initial_error.magnitude": [0.05, 0.5]},
         "n_seeds": 2, "seed": 5,
     })  # fmt: skip
-    noisy = evaluate_study(study, noise=True, batch=4)
-    quiet = evaluate_study(study, noise=False, batch=4)
+    noisy, quiet = theorem1_evaluations(study, (True, False), batch=4)  # one program
     assert noisy["gamma_theta"].shape == (2, 2, 2)
     for quantities in (noisy, quiet):
         assert np.isfinite(quantities["gamma_theta"]).all() and np.isfinite(quantities["G"]).all()
@@ -102,6 +101,7 @@ def test_theorem1_on_a_small_study(tmp_path):
     assert (quiet["e0"][:, 1] > quiet["e0"][:, 0]).all()
     # the same draws with and without noise: the same e(0)
     np.testing.assert_allclose(noisy["e0"], quiet["e0"])
+    assert not np.allclose(noisy["gamma_theta"], quiet["gamma_theta"])  # the noise was removed
     table = certified_table(study, noisy)
     assert list(table.columns) == [
         "observer.theta",
