@@ -67,7 +67,7 @@ UNIT_SECONDS = {
     "tests/test_walkthrough.py": 70,
     "tests/model/test_controller.py": 60,
     "tests/simulation/test_closed_loop.py": 60,
-    "tests/simulation/test_floquet.py": 150,
+    "tests/simulation/test_floquet.py": 70,
     "tests/simulation/test_twin.py": 50,
     "refine": 50,
     "tests/model/test_rival_observers.py": 50,
