@@ -289,15 +289,33 @@ def fast_modes(study: Study, variant: int) -> dict[str, complex]:
         scenarios += point_scenarios(study, np.asarray(list(corners)))[0]
     modes: dict[str, complex] = {}
     for scenario in scenarios:
-        params = scenario.params(array=np.asarray)
-        found = {
-            **spec.controller.reaching_modes(params.controller),
-            **spec.observer.error_modes(params.observer),
-        }
-        for name, rate in found.items():
+        for name, rate in design_modes(spec, scenario.params(array=np.asarray)).items():
             if abs(rate) > abs(modes.get(name, 0.0)):
                 modes[name] = rate
     return modes
+
+
+def design_modes(spec, params) -> dict[str, complex]:
+    """The fast linear modes of one design (``spec``) at concrete ``params``: its reaching
+    law's and its observer's."""
+    return {
+        **spec.controller.reaching_modes(params.controller),
+        **spec.observer.error_modes(params.observer),
+    }
+
+
+def modes_beyond(spec, modes: dict[str, complex], dt: float, margin: float) -> list[str]:
+    r"""One phrase per mode $\lambda$ with $h|\lambda|$ beyond ``margin`` times the solver's
+    stability limit along $\lambda$ at step ``dt``."""
+    reasons = []
+    for name, rate in modes.items():
+        limit = spec.solver.tableau.stability_limit(rate)
+        if dt * abs(rate) > margin * limit:
+            reasons.append(
+                f"{name}: h|lambda| = {dt * abs(rate):.3g} > {margin:g} x "
+                f"{type(spec.solver).__name__}'s stability limit {limit:.3g}"
+            )
+    return reasons
 
 
 def unresolved_modes(study: Study, variant: int, dt: float, modes=None) -> list[str]:
@@ -308,17 +326,8 @@ def unresolved_modes(study: Study, variant: int, dt: float, modes=None) -> list[
     statistics may not show it: the loop can settle on a spurious fixed point inside the
     success band (docs/separation.md, the certificate of ``gains_k_poles``)."""
     spec = study.variant_scenario(variant).spec()
-    margin = study.config.pilot.stability_margin
     modes = fast_modes(study, variant) if modes is None else modes
-    reasons = []
-    for name, rate in modes.items():
-        limit = spec.solver.tableau.stability_limit(rate)
-        if dt * abs(rate) > margin * limit:
-            reasons.append(
-                f"{name}: h|lambda| = {dt * abs(rate):.3g} > {margin:g} x "
-                f"{type(spec.solver).__name__}'s stability limit {limit:.3g}"
-            )
-    return reasons
+    return modes_beyond(spec, modes, dt, study.config.pilot.stability_margin)
 
 
 def candidate_steps(study: Study, variant: int) -> tuple[list[float], dict[float, list[str]]]:

@@ -132,6 +132,24 @@ def bound_warnings(tuning: Tuning, table: list[dict]) -> list[str]:
     return lines
 
 
+def step_warnings(tuning: Tuning, runs: dict) -> list[str]:
+    """One line per tuned gain set whose loop has a fast linear mode the tuning's step does not
+    resolve (:func:`quadjax.engine.pilot.modes_beyond`, the pilot's margin): its cost may then
+    rest on the discretisation, not on the loop."""
+    from ..config.study import Pilot
+    from ..engine.pilot import design_modes, modes_beyond
+
+    margin = Pilot.model_fields["stability_margin"].default
+    lines = []
+    for method, run in runs.items():
+        scenario = tuning.tuned_scenario(run.best_z)
+        spec = scenario.spec()
+        modes = design_modes(spec, scenario.params(array=np.asarray))
+        lines += [f"tuned ({method}) at its {spec.dt * 1e3:g} ms step: {phrase}"
+                  for phrase in modes_beyond(spec, modes, spec.dt, margin)]  # fmt: skip
+    return lines
+
+
 def _row_values(tuning: Tuning, row: dict) -> dict:
     values = {}
     for gain in tuning.gains.free:
@@ -165,13 +183,14 @@ def write_outputs(tuning: Tuning, out: Path, runs: dict, table: list[dict],
         files.append(out / "test_trajectories.csv")
     figure = plot_learning_curves(history, out / "learning_curves.png", cost_label(config))
     files.append(figure)
-    files.append(
-        write_report(tuning, out, runs, held_out, history, figure, bound_warnings(tuning, table))
-    )
+    warnings = bound_warnings(tuning, table)
+    unresolved = step_warnings(tuning, runs)
+    files.append(write_report(tuning, out, runs, held_out, history, figure, warnings, unresolved))
     return files
 
 
-def write_report(tuning, out, runs, held_out: pd.DataFrame, history, figure, warnings=()) -> Path:
+def write_report(tuning, out, runs, held_out: pd.DataFrame, history, figure, warnings=(),
+                 unresolved=()) -> Path:  # fmt: skip
     config = tuning.config
     shown = held_out[list(HELD_OUT_COLUMNS)].rename(columns=HELD_OUT_COLUMNS)
     gain_columns = [c for c in held_out.columns if c not in HELD_OUT_COLUMNS and c != "cost"]
@@ -216,6 +235,16 @@ def write_report(tuning, out, runs, held_out: pd.DataFrame, history, figure, war
             else []
         ),  # fmt: skip
         *(
+            [
+                f"<p class='warning'>Tuned gains whose loop has a fast mode outside the solver's "
+                f"stability region at the tuning's step (the cost may rest on the "
+                f"discretisation; tune at a finer step or narrow the range): "
+                f"{html.escape('; '.join(unresolved))}.</p>"
+            ]
+            if unresolved
+            else []
+        ),  # fmt: skip
+        *(
             [f"<p>Plants drawn per seed: {html.escape(_randomize_sentence(tuning))}.</p>"]
             if tuning.config.randomize
             else []
@@ -253,4 +282,5 @@ def summary_lines(result) -> list[str]:
             f"{row['success_ci_high']:.3f}]  diverged {row['divergence_rate']:.3f}"
         )
     lines += [f"  warning: {line}" for line in bound_warnings(result.tuning, result.table)]
+    lines += [f"  warning: {line}" for line in step_warnings(result.tuning, result.runs)]
     return lines

@@ -125,3 +125,23 @@ def test_the_command_line_answers_bad_input_with_one_line_and_status_2(tmp_path)
         capture_output=True, text=True,
     )  # fmt: skip
     assert check.returncode == 0 and "ok: tuning 't', 4 free values" in check.stdout
+
+
+def test_tuned_gains_beyond_the_steps_stability_limit_are_flagged(tmp_path):
+    """k_xi k0 dt = 120 x 10 x 2.5 ms = 3 leaves RK4's stability interval (2.785, margin 0.9):
+    the tuned loop's cost may rest on the discretisation; 60 (1.5) is within it."""
+    from types import SimpleNamespace
+
+    from quadjax.tuning.report import step_warnings
+
+    tuning = load_tuning(
+        write(tmp_path, GOOD.replace("free:\n", "free:\n  controller.k_xi: [1, 200]\n"))
+    )
+    values = tuning.start_values()
+
+    def run(k_xi):
+        return SimpleNamespace(best_z=tuning.gains.coordinates({**values, "controller.k_xi": k_xi}))
+
+    (line,) = step_warnings(tuning, {"adam": run(120.0), "cmaes": run(60.0)})
+    assert line == ("tuned (adam) at its 2.5 ms step: position surfaces (k_xi k0): h|lambda| = 3 "
+                    "> 0.9 x RK4's stability limit 2.79")  # fmt: skip
