@@ -134,8 +134,8 @@ def bound_warnings(tuning: Tuning, table: list[dict]) -> list[str]:
 
 def step_warnings(tuning: Tuning, runs: dict) -> list[str]:
     """One line per tuned gain set whose loop has a fast linear mode the tuning's step does not
-    resolve (:func:`quadjax.engine.pilot.modes_beyond`, the pilot's margin): its cost may then
-    rest on the discretisation, not on the loop."""
+    resolve (:func:`quadjax.engine.pilot.modes_beyond`, the pilot's margin): the discrete
+    loop's equilibrium is then unstable, though the cost may not show it."""
     from ..config.study import Pilot
     from ..engine.pilot import design_modes, modes_beyond
 
@@ -237,8 +237,9 @@ def write_report(tuning, out, runs, held_out: pd.DataFrame, history, figure, war
         *(
             [
                 f"<p class='warning'>Tuned gains whose loop has a fast mode outside the solver's "
-                f"stability region at the tuning's step (the cost may rest on the "
-                f"discretisation; tune at a finer step or narrow the range): "
+                f"stability region at the tuning's step: the discrete loop's equilibrium is "
+                f"unstable there (its local certificate fails), whatever the cost shows; check "
+                f"the cost at a finer step (studies/step_sensitivity.py) or narrow the range: "
                 f"{html.escape('; '.join(unresolved))}.</p>"
             ]
             if unresolved
