@@ -74,7 +74,8 @@ def theorem1_evaluations(study: Study, noises=(True, False), batch: int = 64) ->
 
 # Bumped when the certificate's computation changes, so that a kept certificate.csv is redone.
 # 2: an equilibrium at the reference that the loop leaves is searched for with the plant held.
-CERTIFICATE_VERSION = 2
+# 3: the level set's run of passes starts at the first level that passes (below it: rounding).
+CERTIFICATE_VERSION = 3
 SETTLE_SECONDS = 30.0  # noise-free time at the reference over which the Riccati state settles
 EQUILIBRIUM_TOLERANCE = 1e-6  # largest offset of x* from the reference (m + rad) that counts
 FIXED_POINT_TOLERANCE = 1e-9  # largest |F(x*) - x*| relative to max(1, |x*|) that counts
@@ -123,6 +124,7 @@ def _axis_rows(study: Study) -> list[dict]:
 def _empty_certificate(reason: str = "") -> dict:
     return dict(spectral_radius=np.nan, decay_rate=np.nan, locally_stable=False,
                 level_set=np.nan, level_set_radius=np.nan, level_set_periods=np.nan,
+                level_set_floor_radius=np.nan,
                 residual=np.nan, reference_offset=np.nan, not_applicable=reason)  # fmt: skip
 
 
@@ -213,12 +215,13 @@ def _certificates(spec, params, points: list[int], settle_seconds: float, level_
                 floquet.flatten_state(jax.tree.map(lambda leaf, j=j: leaf[j], found.state))
             )
             n = floquet.contracting_periods(J)
-            level, radius = floquet.level_set_estimate(
+            level, radius, floor = floquet.level_set_estimate(
                 lambda x, point_params=point_params, n=n: mapped(x, point_params, n), x_star,
                 floquet.lyapunov_matrix(np.linalg.matrix_power(J, n)), plant, PLANT_RADII,
                 directions,
             )  # fmt: skip
-            row.update(level_set=level, level_set_radius=radius, level_set_periods=n)
+            row.update(level_set=level, level_set_radius=radius, level_set_periods=n,
+                       level_set_floor_radius=floor)  # fmt: skip
     for p, first in todo:
         out[p] = dict(out[first])
     return out
@@ -254,8 +257,10 @@ def local_certificate_table(study: Study, settle_seconds: float = SETTLE_SECONDS
     Per point: its axis values, ``spectral_radius`` $\\rho$ of the noise-free one-period map's
     Jacobian at the equilibrium at the reference (:mod:`quadjax.simulation.floquet`, at the step
     the study's kernel runs and in 64 bits), ``decay_rate`` $\\ln(\\rho)/T$ (1/s),
-    ``locally_stable`` ($\\rho < 1$), ``level_set`` and ``level_set_radius`` (the sampled estimate
-    of :func:`~quadjax.simulation.floquet.level_set_estimate`; NaN where not stable),
+    ``locally_stable`` ($\\rho < 1$), ``level_set``, ``level_set_radius`` and
+    ``level_set_floor_radius`` (the sampled estimate of
+    :func:`~quadjax.simulation.floquet.level_set_estimate` and the smallest plant radius at which
+    its check passed; NaN where not stable),
     ``residual`` and ``reference_offset`` of the equilibrium found, and ``not_applicable`` (why
     there is none: empty where there is one). Axes the certificate does not read (the initial
     error, the noise) repeat its value.

@@ -228,18 +228,23 @@ def plant_block(like: ClosedLoopState) -> np.ndarray:
 
 def level_set_estimate(batched_map: Callable, x_star: np.ndarray, S: np.ndarray,
                        plant: np.ndarray, radii: np.ndarray, directions: int = 64,
-                       seed: int = 0, group: int = 6) -> tuple[float, float]:  # fmt: skip
-    """The largest sublevel set $\\{V \\le c\\}$ of $V(\\delta) = \\delta^T S \\delta$ on which a
+                       seed: int = 0, group: int = 6) -> tuple[float, float, float]:  # fmt: skip
+    r"""The largest sublevel set $\{V \le c\}$ of $V(\delta) = \delta^T S \delta$ on which a
     sampled check finds the nonlinear map ``batched_map`` (the loop over $N$ periods, $S$ from
-    its Jacobian) decreasing $V$: returns $(c, r)$, $r$ the radius of the largest ball of
-    plant-state offsets (all else at $x^*$) inside it; (0, 0) where none of the levels passes.
+    its Jacobian) decreasing $V$: returns $(c, r, r_0)$, $r$ the radius of the largest ball of
+    plant-state offsets (all else at $x^*$) inside it and $r_0$ that of the smallest level that
+    passed; (0, 0, NaN) where none of the levels passes.
 
     The levels are those whose plant radius is each of ``radii`` (increasing); on each,
     ``directions`` points uniformly on the level surface $V = c$ are mapped by
     ``batched_map`` (rows of states to rows of states), and the level passes if every one is
-    finite with $V(F(x^* + \\delta) - x^*) < V(\\delta)$. The estimate is the last level of an
-    unbroken run of passes from the smallest (tried ``group`` levels at a time, up to the first
-    failure): a sampled estimate, never a proof.
+    finite with $V(F(x^* + \delta) - x^*) < V(\delta)$. The estimate is the last level of an
+    unbroken run of passes from the first level that passes (tried ``group`` levels at a time,
+    up to the first failure after it): a sampled estimate, never a proof. Levels below the
+    first pass fail by rounding: for a smooth map the ratio tends to the linear map's, below 1,
+    as $c \to 0$, and a failure that the larger levels do not repeat is the arithmetic's, not
+    the map's (at Θ = 32 a floor near $10^{-9}$ in $V$: ``studies/level_set_rounding.py``);
+    $r_0$ says where the check's resolution begins.
     """
     rng = np.random.default_rng(seed)
     lower = np.linalg.cholesky(S)  # S = L L^T
@@ -248,7 +253,7 @@ def level_set_estimate(batched_map: Callable, x_star: np.ndarray, S: np.ndarray,
     unit /= np.linalg.norm(unit, axis=1, keepdims=True)
     along = np.linalg.solve(lower.T, unit.T).T  # u^T L^-1 S L^-T u = 1
     levels = np.asarray(radii) ** 2 * largest
-    passed = 0  # levels passed so far, from the smallest
+    first = last = None  # the first level that passes, the last of its unbroken run
     for start in range(0, len(levels), group):  # a few levels at a time, up to a failure
         chunk = levels[start : start + group]
         # a short last group is padded with its last level: one batch shape, one program
@@ -259,9 +264,15 @@ def level_set_estimate(batched_map: Callable, x_star: np.ndarray, S: np.ndarray,
         after = np.einsum("ni,ij,nj->n", mapped, S, mapped)
         passes = (np.isfinite(after) & (after < before)).reshape(group, directions).all(1)
         passes = passes[: len(chunk)]
-        passed += len(chunk) if passes.all() else int(np.argmin(passes))
-        if not passes.all():
-            break
-    if passed == 0:
-        return 0.0, 0.0
-    return float(levels[passed - 1]), float(radii[passed - 1])
+        if first is None and passes.any():
+            first = start + int(np.argmax(passes))
+        if first is not None:
+            rest = passes[max(first - start, 0) :]
+            if rest.all():
+                last = start + len(chunk) - 1
+            else:
+                last = max(first, start) + int(np.argmin(rest)) - 1
+                break
+    if first is None:
+        return 0.0, 0.0, float("nan")
+    return float(levels[last]), float(radii[last]), float(radii[first])

@@ -169,3 +169,29 @@ def test_a_study_beside_its_twin_plots_its_recovery_and_certificate(tmp_path):
     assert (tmp_path / "certificate.csv").is_file() and (tmp_path / "recovery.csv").is_file()
     assert (tmp_path / "figures" / "recovery.png").is_file()
     assert "Local certificate" in made["report"].read_text()
+
+
+def test_the_level_set_runs_from_the_first_level_that_passes_to_the_first_failure_after_it():
+    """A map that contracts V by 4 between two levels and doubles every offset outside them (as
+    rounding does below a floor, and the nonlinearity above a radius): the estimate is the last
+    level below the top, the floor the first above the bottom; nothing passing gives (0, 0)."""
+    x_star, plant = np.zeros(3), np.array([0, 1])
+    S = 4.0 / 3.0 * np.eye(3)  # M^T S M - S = -I for M = I / 2
+    radii = np.geomspace(1e-5, 10.0, 37)
+    levels = radii**2 * 4.0 / 3.0
+
+    def between(low, high):
+        def batched(rows):
+            c = np.einsum("ni,ij,nj->n", rows, S, rows)[:, None]
+            return np.where((c > low) & (c <= high), 0.5 * rows, 2.0 * rows)
+
+        return batched
+
+    low, high = levels[4] * 1.001, levels[30] * 1.001  # levels 5..30 pass
+    c, r, floor = floquet.level_set_estimate(between(low, high), x_star, S, plant, radii, 16)
+    assert (c, r, floor) == (pytest.approx(levels[30]), radii[30], radii[5])
+    # from the smallest: unchanged where the first level passes
+    c, r, floor = floquet.level_set_estimate(between(0.0, high), x_star, S, plant, radii, 16)
+    assert (r, floor) == (radii[30], radii[0])
+    nothing = floquet.level_set_estimate(between(1.0, 0.0), x_star, S, plant, radii, 16)
+    assert nothing[:2] == (0.0, 0.0) and np.isnan(nothing[2])
