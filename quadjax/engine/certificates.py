@@ -74,7 +74,8 @@ def theorem1_evaluations(study: Study, noises=(True, False), batch: int = 64) ->
 
 # Bumped when the certificate's computation changes, so that a kept certificate.csv is redone.
 # 2: an equilibrium at the reference that the loop leaves is searched for with the plant held.
-# 3: the level set's run of passes starts at the first level that passes (below it: rounding).
+# 3: the level set's run of passes starts at the first level that passes (below it: rounding);
+#    8 Newton steps, not 4 (at Theta = 0.25 four left a residual of 2e-7).
 CERTIFICATE_VERSION = 3
 SETTLE_SECONDS = 30.0  # noise-free time at the reference over which the Riccati state settles
 EQUILIBRIUM_TOLERANCE = 1e-6  # largest offset of x* from the reference (m + rad) that counts
@@ -201,10 +202,14 @@ def _certificates(spec, params, points: list[int], settle_seconds: float, level_
         row["residual"] = float(found.residual[j])
         row["reference_offset"] = offset = float(found.reference_offset[j])
         if not _at_reference(found_points[j]):
-            row["not_applicable"] = "no equilibrium at the reference " + (
-                f"(the search ends {offset:.3g} away)" if offset < 1e3
-                else "(the search diverges)"  # NaN or unbounded
-            )  # fmt: skip
+            if offset < EQUILIBRIUM_TOLERANCE:  # at the reference, but F(x) = x not solved
+                row["not_applicable"] = (f"the search at the reference does not converge "
+                                         f"(residual {row['residual']:.3g})")  # fmt: skip
+            else:
+                row["not_applicable"] = "no equilibrium at the reference " + (
+                    f"(the search ends {offset:.3g} away)" if offset < 1e3
+                    else "(the search diverges)"  # NaN or unbounded
+                )  # fmt: skip
             continue
         rho = float(np.max(np.abs(np.linalg.eigvals(J))))
         row.update(spectral_radius=rho, decay_rate=float(np.log(rho) / spec.period),

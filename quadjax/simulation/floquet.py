@@ -102,7 +102,7 @@ class Linearisation(eqx.Module):
 
 
 def linearise(params: ClosedLoopParams, spec: SimSpec, settle_periods: int,
-              newton_steps: int = 4, hold_reference=False) -> Linearisation:  # fmt: skip
+              newton_steps: int = 8, hold_reference=False) -> Linearisation:  # fmt: skip
     """Find the equilibrium at the reference and linearise the one-period map about it.
 
     From :func:`reference_start`, ``settle_periods`` periods of $F$ (the Riccati state settles),
