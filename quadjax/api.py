@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import tempfile
@@ -415,31 +416,45 @@ def _plot_adaptive(results: Path, ds: xr.Dataset, where, levels, fmt, theorem1,
     }
 
 
-def adaptive_certificate(results: Path, ds: xr.Dataset, adaptive, level: float = 0.9):
-    """An adaptive map's ``RESULTS/certificate.csv`` (computed, or reused for the same study
-    hash): each point's certificate (no level sets) beside its seeds, successes and decisions;
-    a count table of certified points by their decision at ``level``, and a summary sentence."""
+@contextlib.contextmanager
+def _kept_certificate(results: Path, ds: xr.Dataset, compute):
+    """``RESULTS/certificate.csv`` as a table: read back where its marker names this study's
+    hash and the certificate's version, else ``compute()``; the caller adds its columns inside
+    the block, and the table and marker are written when it ends."""
     import pandas as pd
 
-    from .engine.adaptive import points_table
-    from .engine.certificates import CERTIFICATE_VERSION, adaptive_certificate_table
+    from .engine.certificates import CERTIFICATE_VERSION
 
-    path = results / "certificate.csv"
-    marker = results / ".certificate.hash"
+    path, marker = results / "certificate.csv", results / ".certificate.hash"
     study_hash = f"{ds.attrs.get('study_hash', '')} certificate-{CERTIFICATE_VERSION}"
-    points = points_table(ds, adaptive)
     if path.exists() and marker.exists() and marker.read_text() == study_hash:
         table = pd.read_csv(path, keep_default_na=False, na_values=[""])
         table["not_applicable"] = table["not_applicable"].fillna("")
     else:
-        values = {key: points[key].to_numpy() for key in adaptive.axes}
-        table = adaptive_certificate_table(load_study(results / "study.yaml"), values)
+        table = compute()
         marker.unlink(missing_ok=True)
-    for column in points.columns:
-        if column not in adaptive.axes:
-            table[column] = points[column].to_numpy()
+    yield table
     table.to_csv(path, index=False)
     marker.write_text(study_hash)
+
+
+def adaptive_certificate(results: Path, ds: xr.Dataset, adaptive, level: float = 0.9):
+    """An adaptive map's ``RESULTS/certificate.csv`` (computed, or reused for the same study
+    hash): each point's certificate (no level sets) beside its seeds, successes and decisions;
+    a count table of certified points by their decision at ``level``, and a summary sentence."""
+    from .engine.adaptive import points_table
+    from .engine.certificates import adaptive_certificate_table
+
+    points = points_table(ds, adaptive)
+
+    def compute():
+        values = {key: points[key].to_numpy() for key in adaptive.axes}
+        return adaptive_certificate_table(load_study(results / "study.yaml"), values)
+
+    with _kept_certificate(results, ds, compute) as table:
+        for column in points.columns:
+            if column not in adaptive.axes:
+                table[column] = points[column].to_numpy()
     stable = table["locally_stable"].astype(bool)
     applicable = table["not_applicable"] == ""
     decision = f"label_{level:g}" if f"label_{level:g}" in table else None
@@ -478,24 +493,13 @@ def _unread_axes(results: Path) -> dict[str, list[str]]:
 def local_certificate(results: Path, ds: xr.Dataset, level: float = 0.9, **thresholds):
     """``RESULTS/certificate.csv`` (computed, or reused for the same study hash) with each grid
     point's empirical ``success_rate``, and a summary sentence."""
-    import pandas as pd
-
     from .analysis.success import success, valid_mask
-    from .engine.certificates import CERTIFICATE_VERSION, local_certificate_table
+    from .engine.certificates import local_certificate_table
 
-    path = results / "certificate.csv"
-    marker = results / ".certificate.hash"
-    study_hash = f"{ds.attrs.get('study_hash', '')} certificate-{CERTIFICATE_VERSION}"
-    if path.exists() and marker.exists() and marker.read_text() == study_hash:
-        table = pd.read_csv(path, keep_default_na=False, na_values=[""])
-        table["not_applicable"] = table["not_applicable"].fillna("")
-    else:
-        table = local_certificate_table(load_study(results / "study.yaml"))
-        marker.unlink(missing_ok=True)
-    rate = success(ds, **thresholds).sum("seed") / valid_mask(ds).sum("seed")
-    table["success_rate"] = np.asarray(rate.values).ravel()
-    table.to_csv(path, index=False)
-    marker.write_text(study_hash)
+    compute = lambda: local_certificate_table(load_study(results / "study.yaml"))  # noqa: E731
+    with _kept_certificate(results, ds, compute) as table:
+        rate = success(ds, **thresholds).sum("seed") / valid_mask(ds).sum("seed")
+        table["success_rate"] = np.asarray(rate.values).ravel()
     applicable = table["not_applicable"] == ""
     stable = table["locally_stable"].astype(bool)
     reasons = sorted(set(table.loc[~applicable, "not_applicable"]))
