@@ -442,6 +442,8 @@ def adaptive_certificate(results: Path, ds: xr.Dataset, adaptive, level: float =
     """An adaptive map's ``RESULTS/certificate.csv`` (computed, or reused for the same study
     hash): each point's certificate (no level sets) beside its seeds, successes and decisions;
     a count table of certified points by their decision at ``level``, and a summary sentence."""
+    import pandas as pd
+
     from .engine.adaptive import points_table
     from .engine.certificates import adaptive_certificate_table
 
@@ -465,9 +467,10 @@ def adaptive_certificate(results: Path, ds: xr.Dataset, adaptive, level: float =
         f"locally stable, {int((~applicable).sum())} not applicable"
     )
     if decision is not None:
-        counts = (table.assign(certified=stable).groupby([decision, "certified"]).size()
-                  .unstack(fill_value=0).reset_index())  # fmt: skip
-        counts.columns = [str(c) for c in counts.columns]
+        groups = table.assign(stable=stable).groupby(decision)["stable"]
+        counts = pd.DataFrame({f"decision at {level:g}": list(groups.groups),
+                               "points": groups.size().to_numpy(),
+                               "locally stable": groups.sum().to_numpy().astype(int)})  # fmt: skip
         holds = table[decision] == "holds"
         fails = table[decision] == "fails"
         sentence += (f". Of the {int(holds.sum())} points decided to succeed at least "
