@@ -3,6 +3,7 @@
 
     python studies/run_studies.py --out NEW                       # the defaults: piloted
     python studies/run_studies.py --out REF --set sim.dt=0.0025 --set sim.precision=64 --sweep-only
+    (a fixed step fixes the method: REF runs RK4, the base scenario's)
     python studies/numerics_check.py --new NEW --reference REF [--replaced REV]
         [--extra NEW2 REF2 ...] [--out results/numerics]
 
@@ -63,6 +64,10 @@ def _points(name: str, new_dir: Path, ref_dir: Path):
     ]
     frame["precision"] = [
         numerics[str(v) if label is not None else "base"]["precision"]
+        for v in (frame["variant"] if label is not None else ["base"] * len(frame))
+    ]
+    frame["solver"] = [
+        numerics[str(v) if label is not None else "base"].get("solver", "rk4")
         for v in (frame["variant"] if label is not None else ["base"] * len(frame))
     ]
     low, high = clopper_pearson(np.round(frame["rate_reference"] * n), n)
@@ -128,10 +133,11 @@ def summary(everything) -> list[str]:
         new_only=("new_only", "sum"), extra=("extra_divergences", "sum"),
         dt_ms=("dt_ms", lambda v: ", ".join(f"{x:g}" for x in sorted(set(v)))),
         precision=("precision", lambda v: ", ".join(str(x) for x in sorted(set(v)))),
+        solver=("solver", lambda v: ", ".join(sorted(set(v)))),
     )  # fmt: skip
-    lines += ["", "| study | step (ms) | bits | points | pairs | flips (ref only + new only) | "
-              "extra divergences |", "|---|---|---|---|---|---|---|"]  # fmt: skip
-    lines += [f"| {name} | {r.dt_ms} | {r.precision} | {r.points} | {r.pairs} | "
+    lines += ["", "| study | method | step (ms) | bits | points | pairs | flips (ref only + new "
+              "only) | extra divergences |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [f"| {name} | {r.solver} | {r.dt_ms} | {r.precision} | {r.points} | {r.pairs} | "
               f"{r.ref_only} + {r.new_only} | {r.extra} |" for name, r in per_study.iterrows()]  # fmt: skip
     frame = everything
     if "inside_replaced_interval" in frame:

@@ -169,7 +169,8 @@ def spot_check_4d(results, magnitudes=(0.1, 0.3, 1.0), seeds: int = 128):
     doc = {
         "name": "region_4d_spot_check",
         "base": str(ROOT / "configs" / "paper.yaml"),
-        "scenario": {"sim.dt": numerics["sim.dt"], "sim.precision": numerics["sim.precision"]},
+        "scenario": {"sim.dt": numerics["sim.dt"], "sim.precision": numerics["sim.precision"],
+                     "sim.solver": numerics.get("sim.solver", "rk4")},
         "axes": {"initial_error.magnitude": list(magnitudes)},
         "initial_error": study["initial_error"],
         "n_seeds": seeds,

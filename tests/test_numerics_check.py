@@ -16,6 +16,7 @@ def test_the_totals_count_pairs_flips_and_the_points_near_the_boundary():
         "rate_reference": [0.5, 1.0, 0.05], "rate_new": [0.6, 1.0, 0.07],
         "ref_only": [1, 0, 0], "new_only": [2, 0, 2], "extra_divergences": [0, 1, 0],
         "dt_ms": [10.0, 10.0, 5.0], "precision": [32, 32, 64],
+        "solver": ["heun", "rk4", "rk4"],
     })  # fmt: skip
     lines = numerics_check.summary(frame)
     # 120 pairs, 5 flips; shift (4 gained - 1 lost) / 120; largest point shift 0.1
@@ -26,8 +27,8 @@ def test_the_totals_count_pairs_flips_and_the_points_near_the_boundary():
         "+10.00% | 0.100 | 0 |"
     )
     assert "0.020 at 1 points of 100 seeds or more" in lines[5]
-    assert "| a | 10 | 32 | 2 | 20 | 1 + 2 | 1 |" in lines
-    assert "| b | 5 | 64 | 1 | 100 | 0 + 2 | 0 |" in lines
+    assert "| a | heun, rk4 | 10 | 32 | 2 | 20 | 1 + 2 | 1 |" in lines
+    assert "| b | rk4 | 5 | 64 | 1 | 100 | 0 + 2 | 0 |" in lines
     # a study rerun with more seeds (--extra) replaces its shipped run in the totals
     extra = frame.assign(in_totals=[False, False, True])
     assert (

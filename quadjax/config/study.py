@@ -46,6 +46,7 @@ from ..settings import declared_settings
 from ..simulation.metrics import METRIC_UNITS
 from .adaptive import Adaptive, space_filling, to_values
 from .axes import Design, axis_values, design_values, parse_axis
+from .choices import CHOICES, choice_class
 from .files import (
     ConfigError,
     InvalidKey,
@@ -123,11 +124,17 @@ class MetricTolerance(_Strict):
     q95: Annotated[float, Field(gt=0)] = 0.05
 
 
+SolverName = Literal[tuple(CHOICES["sim.solver"].options)]
+
+
 class Pilot(_Strict):
-    """Choosing the step and precision from paired statistics (:mod:`quadjax.engine.pilot`)."""
+    """Choosing the step, method and precision from paired statistics
+    (:mod:`quadjax.engine.pilot`)."""
 
     enabled: bool = True
     step_factors: Annotated[list[Annotated[int, Field(ge=2)]], Field(min_length=0)] = [4, 2]
+    # Runge-Kutta methods tried besides the reference's, at each step (those cheaper per period)
+    solvers: list[SolverName] = ["heun"]
     precisions: list[Literal[32, 64]] = [32, 64]
     points: Annotated[int, Field(ge=1)] = 16  # grid points of each variant, at most
     share: Annotated[float, Field(gt=0, le=0.25)] = 0.02  # pairs / the variant's trajectories
@@ -143,24 +150,27 @@ class Pilot(_Strict):
 
 
 class VariantNumerics(_Strict):
-    """A variant's chosen step and precision, as a study's run records it."""
+    """A variant's chosen step, precision and method, as a study's run records it."""
 
     dt: Annotated[float, Field(gt=0)]
     precision: Literal[32, 64]
+    solver: SolverName | None = None  # None: the scenario's (recorded only where it differs)
 
 
 @dataclass(frozen=True)
 class Numerics:
-    """The step and precision a variant's kernel runs at."""
+    """The step, precision and Runge-Kutta method (its ``sim.solver`` name) a variant's kernel
+    runs at."""
 
     dt: float
     precision: int
+    solver: str = CHOICES["sim.solver"].default
 
     def label(self) -> str:
-        return f"{self.dt * 1e3:g} ms, {self.precision}-bit"
+        return f"{self.solver} {self.dt * 1e3:g} ms, {self.precision}-bit"
 
 
-NUMERIC_KEYS = ("sim.dt", "sim.precision")  # what a pilot chooses, unless a study fixes it
+NUMERIC_KEYS = ("sim.dt", "sim.precision", "sim.solver")  # what a pilot chooses, unless fixed
 
 
 class StudyConfig(_Strict):
@@ -293,9 +303,9 @@ class Study:
         return range(variant * per_variant, (variant + 1) * per_variant)
 
     def scenario_numerics(self, variant: int) -> Numerics:
-        """The step and precision of the variant's scenarios (the pilot's reference)."""
+        """The step, precision and method of the variant's scenarios (the pilot's reference)."""
         sim = self.variant_scenario(variant).sim
-        return Numerics(sim.dt, sim.precision)
+        return Numerics(sim.dt, sim.precision, sim.solver)
 
     def numerics(self, variant: int) -> Numerics:
         """What the variant runs at: its recorded ``numerics`` (a pilot's choice), else its
@@ -303,29 +313,51 @@ class Study:
         chosen = self.config.numerics.get(self.labels[variant])
         if chosen is None:
             return self.scenario_numerics(variant)
-        return Numerics(chosen.dt, chosen.precision)
+        return self._numerics(variant, chosen.model_dump())
+
+    def _numerics(self, variant: int, recorded: Mapping) -> Numerics:
+        """A recorded choice (``dt``, ``precision``, ``solver``: None or absent is the
+        scenario's method, as in files written before the pilot chose methods)."""
+        solver = recorded.get("solver") or self.scenario_numerics(variant).solver
+        return Numerics(recorded["dt"], recorded["precision"], solver)
 
     def variant_spec(self, variant: int, save_trajectory: bool = False):
         """The static settings of the variant's kernel, at its :meth:`numerics`."""
         n = self.numerics(variant)
         spec = self.variant_scenario(variant).spec(save_trajectory=save_trajectory)
-        return replace(spec, dt=n.dt, precision=n.precision)
+        solver = spec.solver
+        if n.solver != CHOICES["sim.solver"].name_of(solver):
+            solver = choice_class("sim.solver", n.solver)()
+        return replace(spec, dt=n.dt, precision=n.precision, solver=solver)
 
     def with_numerics(self, numerics: Mapping[str, Numerics]) -> Study:
         """A copy that records the numerics of each variant label given (the others as
-        they are): what a pilot's choice makes of the study."""
+        they are): what a pilot's choice makes of the study. The method is recorded where it
+        is not the scenario's."""
         chosen = dict(self.config.numerics)
         for label, n in numerics.items():
-            chosen[label] = VariantNumerics(dt=n.dt, precision=n.precision)
+            own = self.scenario_numerics(self.labels.index(label)).solver
+            solver = None if n.solver == own else n.solver
+            chosen[label] = VariantNumerics(dt=n.dt, precision=n.precision, solver=solver)
         config = self.config.model_copy(update={"numerics": chosen})
         return replace(self, config=config)
+
+    def piloted_keys(self, variant: int) -> frozenset:
+        """The numeric keys a pilot may choose for the variant: those the study does not fix
+        (its file, ``--set``); a fixed step fixes the method too (the pilot chooses a method
+        only with its step), and an adaptive solve (``sim.rtol``) is never piloted in step or
+        method."""
+        fixed = set(self.fixed[variant])
+        if "sim.dt" in fixed or self.variant_scenario(variant).sim.rtol is not None:
+            fixed |= {"sim.dt", "sim.solver"}
+        return frozenset(NUMERIC_KEYS) - fixed
 
     @property
     def needs_pilot(self) -> bool:
         """Whether some variant's numerics are neither recorded nor fixed by the study, with
         the pilot on."""
         return self.config.pilot.enabled and any(
-            label not in self.config.numerics and self.fixed[v] != frozenset(NUMERIC_KEYS)
+            label not in self.config.numerics and self.piloted_keys(v)
             for v, label in enumerate(self.labels)
         )
 
@@ -383,7 +415,7 @@ class Study:
             label: recorded
             for v, label in enumerate(self.labels)
             if (recorded := doc.get("numerics", {}).get(label)) is not None
-            and Numerics(recorded["dt"], recorded["precision"]) != self.scenario_numerics(v)
+            and self._numerics(v, recorded) != self.scenario_numerics(v)
         }
         doc.pop("numerics", None)
         if changed:

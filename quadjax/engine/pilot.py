@@ -43,6 +43,7 @@ import jax
 import numpy as np
 
 from ..analysis.success import CRITERION_INPUTS
+from ..config.choices import choice_class
 from ..config.study import Numerics, Study
 from . import store
 
@@ -54,15 +55,25 @@ METRIC_FLOORS = {
     "estimation_rms_position": 1e-3,
     "peak_tilt": 1e-2,
 }
-PRECISION_COST = {64: 1.0, 32: 0.6}  # relative cost of a step in each precision (a model)
+PRECISION_COST = {64: 1.0, 32: 0.6}  # relative cost of an evaluation in each precision
+PER_PERIOD_EVALUATIONS = 4  # the per-period work, in evaluations of the vector field
+
+
+def method(name: str):
+    """The Runge-Kutta method of a ``sim.solver`` name (an instance)."""
+    return choice_class("sim.solver", name)()
 
 
 def relative_cost(numerics: Numerics, reference: Numerics, period: float) -> float:
-    """The cost model that orders the candidates: (steps per sensor period + 1, the
-    per-period work) times the precision's factor, relative to the reference's."""
+    """The cost model that orders the candidates (a model, not a measurement): the vector
+    field's evaluations per sensor period (:meth:`~quadjax.simulation.solvers.Tableau.evaluations`)
+    plus :data:`PER_PERIOD_EVALUATIONS` for the per-period work, times the precision's factor,
+    relative to the reference's. For RK4 it is (steps per period + 1) x the factor."""
 
     def cost(n: Numerics) -> float:
-        return (round(period / n.dt) + 1) * PRECISION_COST[n.precision]
+        steps = round(period / n.dt)
+        evaluations = method(n.solver).tableau.evaluations(steps)
+        return (evaluations + PER_PERIOD_EVALUATIONS) * PRECISION_COST[n.precision]
 
     return cost(numerics) / cost(reference)
 
@@ -84,6 +95,7 @@ class CandidateRow:
     """One line of a pilot's table: a candidate against the reference on the same pairs."""
 
     variant: str
+    solver: str  # the method's sim.solver name
     dt: float
     precision: int
     cost: float  # relative to the reference (:func:`relative_cost`)
@@ -124,7 +136,7 @@ class PilotResult:
 
     @classmethod
     def from_json(cls, doc: dict) -> PilotResult:
-        rows = [CandidateRow(**row) for row in doc["rows"]]
+        rows = [CandidateRow(**{"solver": "rk4", **row}) for row in doc["rows"]]  # older: RK4
         return cls(**{**doc, "rows": rows})
 
     def records(self) -> list[dict]:
@@ -170,13 +182,14 @@ class PilotResult:
         out = []
         for row in self.rows:
             shifts = max((q95 for _, q95 in row.metric_shifts.values()), default=float("nan"))
+            setting = f"{row.solver} {row.dt * 1e3:g} ms {row.precision}-bit"
             if not row.pairs:
-                out.append(f"  {row.variant}: dt {row.dt * 1e3:g} ms {row.precision}-bit, cost "
-                           f"{row.cost:.2f}: not tried ({'; '.join(row.reasons)})")  # fmt: skip
+                out.append(f"  {row.variant}: {setting}, cost {row.cost:.2f}: not tried "
+                           f"({'; '.join(row.reasons)})")  # fmt: skip
                 continue
             verdict = "chosen" if row.chosen else ("accepted" if row.accepted else "rejected")
             out.append(
-                f"  {row.variant}: dt {row.dt * 1e3:g} ms {row.precision}-bit, cost "
+                f"  {row.variant}: {setting}, cost "
                 f"{row.cost:.2f}: flips {row.ref_only}+{row.candidate_only}/{row.pairs} "
                 f"(p {row.p_value:.2f}), rate {row.rate_shift:+.3f}, boundary "
                 f"{row.worst_point_shift:.3f} at {row.boundary_points} points, extra divergences "
@@ -185,9 +198,9 @@ class PilotResult:
             )
         for label, reason in self.reasons.items():
             n = self.numerics[label]
-            out.append(
-                f"  {label}: dt {n['sim.dt'] * 1e3:g} ms, {n['sim.precision']}-bit ({reason})"
-            )
+            solver = n.get("sim.solver", "rk4")
+            out.append(f"  {label}: {solver} {n['sim.dt'] * 1e3:g} ms, {n['sim.precision']}-bit "
+                       f"({reason})")  # fmt: skip
         return out
 
 
@@ -254,7 +267,7 @@ def compare(variant: str, reference: Numerics, candidate: Numerics, cost: float,
         relative = np.abs(k[both] - r[both]) / np.maximum(np.abs(r[both]), METRIC_FLOORS[name])
         shifts[name] = [float(np.median(relative)), float(np.quantile(relative, 0.95))]
     row = CandidateRow(
-        variant=variant, dt=candidate.dt, precision=candidate.precision, cost=cost, pairs=n,
+        variant=variant, solver=candidate.solver, dt=candidate.dt, precision=candidate.precision, cost=cost, pairs=n,
         ref_only=b, candidate_only=c, p_value=mcnemar_p_value(b, c),
         rate_shift=(c - b) / n, worst_point_shift=worst, boundary_points=int(near.sum()),
         extra_divergences=extra, metric_shifts=shifts,
@@ -304,42 +317,65 @@ def design_modes(spec, params) -> dict[str, complex]:
     }
 
 
-def modes_beyond(spec, modes: dict[str, complex], dt: float, margin: float) -> list[str]:
-    r"""One phrase per mode $\lambda$ with $h|\lambda|$ beyond ``margin`` times the solver's
-    stability limit along $\lambda$ at step ``dt``."""
+def modes_beyond(solver, modes: dict[str, complex], dt: float, margin: float) -> list[str]:
+    r"""One phrase per mode $\lambda$ with $h|\lambda|$ beyond ``margin`` times the stability
+    limit of the method ``solver`` along $\lambda$ at step ``dt``."""
     reasons = []
     for name, rate in modes.items():
-        limit = spec.solver.tableau.stability_limit(rate)
+        limit = solver.tableau.stability_limit(rate)
         if dt * abs(rate) > margin * limit:
             reasons.append(
                 f"{name}: h|lambda| = {dt * abs(rate):.3g} > {margin:g} x "
-                f"{type(spec.solver).__name__}'s stability limit {limit:.3g}"
+                f"{type(solver).__name__}'s stability limit {limit:.3g}"
             )
     return reasons
 
 
-def unresolved_modes(study: Study, variant: int, dt: float, modes=None) -> list[str]:
-    r"""Why the step ``dt`` cannot integrate the variant's fast modes: each mode $\lambda$ of
-    :func:`fast_modes` with $h|\lambda|$ beyond ``pilot.stability_margin`` times the solver's
-    stability limit along $\lambda$'s direction (an empty list: every mode resolved). Beyond
-    the limit a mode that decays in the loop grows in its discretisation, yet the trajectories'
-    statistics may not show it: the loop can settle on a spurious fixed point inside the
-    success band (docs/separation.md, the certificate of ``gains_k_poles``)."""
-    spec = study.variant_scenario(variant).spec()
+def unresolved_modes(study: Study, variant: int, dt: float, modes=None, solver=None) -> list[str]:
+    r"""Why the step ``dt`` of ``solver`` (a method's name; default the variant's scenario's)
+    cannot integrate the variant's fast modes: each mode $\lambda$ of :func:`fast_modes` with
+    $h|\lambda|$ beyond ``pilot.stability_margin`` times the method's stability limit along
+    $\lambda$'s direction (an empty list: every mode resolved). Beyond the limit a mode that
+    decays in the loop grows in its discretisation, yet the trajectories' statistics may not
+    show it: the loop can settle on a spurious fixed point inside the success band
+    (docs/separation.md, the certificate of ``gains_k_poles``)."""
+    solver = study.scenario_numerics(variant).solver if solver is None else solver
     modes = fast_modes(study, variant) if modes is None else modes
-    return modes_beyond(spec, modes, dt, study.config.pilot.stability_margin)
+    return modes_beyond(method(solver), modes, dt, study.config.pilot.stability_margin)
 
 
-def candidate_steps(study: Study, variant: int) -> tuple[list[float], dict[float, list[str]]]:
-    """``(steps, refused)``: the variant's reference step and each ``pilot.step_factors``
-    multiple of it that divides the sensor period, stays at or below every point's motor time
-    constant (lagged actuators) and resolves the loop's fast modes (:func:`unresolved_modes`);
-    ``refused`` maps each step left out for its modes to the reasons."""
+def candidate_integrations(study: Study, variant: int):
+    """``(integrations, refused)``: the (method, step) pairs a variant may run at: the
+    reference's method at each step of :func:`candidate_steps`, and each method of
+    ``pilot.solvers`` at each of those steps too, where the study leaves the method to the
+    pilot (:meth:`~quadjax.config.study.Study.piloted_keys`), each kept only if it resolves the
+    loop's fast modes (:func:`unresolved_modes`); ``refused`` maps each pair left out to the
+    reasons. The reference's own pair comes first."""
+    reference = study.scenario_numerics(variant)
+    steps = candidate_steps(study, variant)
+    solvers = [reference.solver]
+    if "sim.solver" in study.piloted_keys(variant):
+        solvers += [s for s in study.config.pilot.solvers if s != reference.solver]
+    pairs = [(solver, dt) for solver in solvers for dt in steps]
+    refused = {}
+    if len(pairs) > 1:
+        modes = fast_modes(study, variant)
+        for solver, dt in pairs[1:]:
+            reasons = unresolved_modes(study, variant, dt, modes, solver)
+            if reasons:
+                refused[solver, dt] = reasons
+    return [pair for pair in pairs if pair not in refused], refused
+
+
+def candidate_steps(study: Study, variant: int) -> list[float]:
+    """The variant's reference step and each ``pilot.step_factors`` multiple of it that
+    divides the sensor period and stays at or below every point's motor time constant (lagged
+    actuators), where the study leaves the step to the pilot."""
     settings = study.config.pilot
     reference = study.scenario_numerics(variant)
     spec = study.variant_scenario(variant).spec()
     steps = [reference.dt]
-    if "sim.dt" not in study.fixed[variant] and spec.rtol is None:
+    if "sim.dt" in study.piloted_keys(variant):
         for factor in settings.step_factors:
             dt = reference.dt * factor
             ratio = spec.period / dt
@@ -351,19 +387,12 @@ def candidate_steps(study: Study, variant: int) -> tuple[list[float], dict[float
             if draw.key == "plant.motor_tau":
                 taus = [draw.absolute_support(tau)[0] for tau in taus]
         steps = [dt for dt in steps if dt <= min(taus)]
-    refused = {}
-    if len(steps) > 1:
-        modes = fast_modes(study, variant)
-        for dt in steps[1:]:
-            reasons = unresolved_modes(study, variant, dt, modes)
-            if reasons:
-                refused[dt] = reasons
-    return [dt for dt in steps if dt not in refused], refused
+    return steps
 
 
 def _precisions(study: Study, variant: int) -> list[int]:
     reference = study.scenario_numerics(variant)
-    if "sim.precision" in study.fixed[variant]:
+    if "sim.precision" not in study.piloted_keys(variant):
         return [reference.precision]
     return sorted({*study.config.pilot.precisions, reference.precision})
 
@@ -372,23 +401,30 @@ def refused_row(variant: str, numerics: Numerics, cost: float, reasons: list[str
     """The table's line for a candidate left out before any trajectory ran."""
     nan = float("nan")
     return CandidateRow(
-        variant=variant, dt=numerics.dt, precision=numerics.precision, cost=cost, pairs=0,
+        variant=variant, solver=numerics.solver, dt=numerics.dt, precision=numerics.precision, cost=cost, pairs=0,
         ref_only=0, candidate_only=0, p_value=nan, rate_shift=nan, worst_point_shift=nan,
         boundary_points=0, extra_divergences=0, reasons=list(reasons),
     )  # fmt: skip
 
 
 def candidates(study: Study, variant: int) -> list[Numerics]:
-    """The variant's cheaper settings, cheapest first (:func:`relative_cost`): each step of
-    :func:`candidate_steps` at each precision of ``pilot.precisions``; a numeric key the study
-    fixes stays the reference's."""
+    """The variant's cheaper settings, cheapest first (:func:`relative_cost`; among equal
+    costs the coarser step, then the higher order): each (method, step) of
+    :func:`candidate_integrations` at each precision of ``pilot.precisions``; a numeric key the
+    study fixes stays the reference's."""
     reference = study.scenario_numerics(variant)
     spec = study.variant_scenario(variant).spec()
-    steps, _ = candidate_steps(study, variant)
+    integrations, _ = candidate_integrations(study, variant)
     precisions = _precisions(study, variant)
-    options = {Numerics(dt, precision) for dt in steps for precision in precisions} - {reference}
+    options = {
+        Numerics(dt, precision, solver) for solver, dt in integrations for precision in precisions
+    } - {reference}
     costs = {n: relative_cost(n, reference, spec.period) for n in options}
-    return sorted((n for n in options if costs[n] < 1.0), key=lambda n: (costs[n], -n.dt))
+
+    def order(n: Numerics):
+        return costs[n], -n.dt, -method(n.solver).order, -n.precision
+
+    return sorted((n for n in options if costs[n] < 1.0), key=order)
 
 
 def pilot_size(study: Study, variant: int) -> tuple[int, int]:
@@ -445,10 +481,10 @@ def run_pilot(study: Study, devices, chunk_size: int, log=print) -> PilotResult:
             numerics[label], reasons[label] = reference, "pilot off"
             continue
         period = study.variant_scenario(variant).spec().period
-        _, refused = candidate_steps(study, variant)
-        for dt, why in refused.items():
+        _, refused = candidate_integrations(study, variant)
+        for (solver, dt), why in refused.items():
             for precision in _precisions(study, variant):
-                numeric = Numerics(dt, precision)
+                numeric = Numerics(dt, precision, solver)
                 rows.append(refused_row(label, numeric, relative_cost(numeric, reference, period),
                                         why))  # fmt: skip
                 log(f"pilot: {label}: {numeric.label()} not tried ({'; '.join(why)})")
@@ -495,7 +531,8 @@ def run_pilot(study: Study, devices, chunk_size: int, log=print) -> PilotResult:
                 numerics[label], reasons[label] = candidate, "chosen by the pilot"
                 break
     chosen = {
-        label: {"sim.dt": n.dt, "sim.precision": n.precision} for label, n in numerics.items()
+        label: {"sim.dt": n.dt, "sim.precision": n.precision, "sim.solver": n.solver}
+        for label, n in numerics.items()
     }
     return PilotResult(chosen, reasons, rows, trajectories, time.perf_counter() - start, "")
 
@@ -540,8 +577,10 @@ def choose_numerics(study: Study, out: Path | None, devices, chunk_size: int, lo
     for line in result.lines():
         log(line)
     chosen = {
-        label: Numerics(n["sim.dt"], n["sim.precision"]) for label, n in result.numerics.items()
-    }
+        label: Numerics(n["sim.dt"], n["sim.precision"],
+                        n.get("sim.solver") or study.scenario_numerics(study.labels.index(label)).solver)
+        for label, n in result.numerics.items()
+    }  # fmt: skip
     return study.with_numerics(chosen), result
 
 

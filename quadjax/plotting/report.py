@@ -266,7 +266,8 @@ def write_report(
         )
     else:
         decisions = "; ".join(
-            f"{label}: {n['sim.dt'] * 1e3:g} ms, {n['sim.precision']}-bit ({pilot.reasons[label]})"
+            f"{label}: {n.get('sim.solver', 'rk4')} {n['sim.dt'] * 1e3:g} ms, "
+            f"{n['sim.precision']}-bit ({pilot.reasons[label]})"
             for label, n in pilot.numerics.items()
         )
         parts.append(

@@ -100,6 +100,14 @@ class Tableau:
         value = lambda s: np.polynomial.polynomial.polyval(s, q)  # noqa: E731
         return float(next((r for r in positive if value(r * (1 + 1e-7)) > 0), np.inf))
 
+    def evaluations(self, steps: int) -> int:
+        """Evaluations of the vector field in ``steps`` steps from a fresh start, as
+        :func:`fixed_step_solve` makes them (each sensor period is one: the held control jumps):
+        one per stage and step; with a first-same-as-last tableau one at the start and one
+        fewer per step."""
+        stages = len(self.b)
+        return 1 + steps * (stages - 1) if self.fsal else steps * stages
+
     @property
     def fsal(self) -> bool:
         """First same as last: the last stage is evaluated at $y_1$ itself, at $t_1$."""

@@ -146,7 +146,7 @@ def step_warnings(tuning: Tuning, runs: dict) -> list[str]:
         spec = scenario.spec()
         modes = design_modes(spec, scenario.params(array=np.asarray))
         lines += [f"tuned ({method}) at its {spec.dt * 1e3:g} ms step: {phrase}"
-                  for phrase in modes_beyond(spec, modes, spec.dt, margin)]  # fmt: skip
+                  for phrase in modes_beyond(spec.solver, modes, spec.dt, margin)]  # fmt: skip
     return lines
 
 

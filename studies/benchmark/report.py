@@ -57,16 +57,17 @@ def markdown(report) -> str:
                   "the share of its time that the per-period work takes (the integration of each "
                   "period replaced by a scaling of the state); the field evaluations per second "
                   "follow from the rest:", "",
-                  "| step | precision | trajectories/s | per-period work | field evaluations/s |",
-                  "|---|---|---|---|---|"]  # fmt: skip
-        lines += [f"| {r['dt_ms']:g} ms | {r['precision']}-bit | {r['trajectories_per_s']:.0f} | "
+                  "| method | step | precision | trajectories/s | per-period work | "
+                  "field evaluations/s |", "|---|---|---|---|---|---|"]  # fmt: skip
+        lines += [f"| {r.get('solver', 'rk4')} | {r['dt_ms']:g} ms | {r['precision']}-bit | {r['trajectories_per_s']:.0f} | "
                   f"{r['per_period_share']:.0%} | {r['field_evaluations_per_s'] / 1e6:.2f} M |"
                   for r in report["kernel_profile"]]  # fmt: skip
         lines.append("")
     if report.get("sustained"):
         r = report["sustained"]
         chosen = r["numerics"]
-        at = "" if chosen is None else (f" at the pilot's {chosen['sim.dt'] * 1e3:g} ms, "
+        at = "" if chosen is None else (f" at the pilot's {chosen.get('sim.solver', 'rk4')} "
+                                        f"{chosen['sim.dt'] * 1e3:g} ms, "
                                         f"{chosen['sim.precision']}-bit")  # fmt: skip
         lines += [f"A default `quadjax sweep` of {r['n_trajectories']} trajectories{at} "
                   f"(section `sustained`): {r['sustained_trajectories_per_s']:.0f} "
@@ -231,8 +232,8 @@ def compare_lines(c) -> list[str]:
                 continue
             n = chosen["numerics"]["base"]
             lines += ["", f"{bits}-bit round {r + 1}, this tree's {big}-seed sweep: "
-                      f"{n['sim.dt'] * 1e3:g} ms, {n['sim.precision']}-bit "
-                      f"({chosen['reasons']['base']}; its pilot: {chosen['trajectories']} "
+                      f"{n.get('sim.solver', 'rk4')} {n['sim.dt'] * 1e3:g} ms, "
+                      f"{n['sim.precision']}-bit ({chosen['reasons']['base']}; its pilot: {chosen['trajectories']} "
                       f"trajectories, {chosen['seconds']:.1f} s when it ran: round 1 runs it, "
                       "later rounds read it from the cache)."]  # fmt: skip
             break

@@ -59,7 +59,9 @@ def sustained(setup: Setup, n_trajectories: int = 100_000, chunk_size: int = 102
         from quadjax.config.study import Numerics
 
         n = pilot.numerics["base"]
-        chosen = study.with_numerics({"base": Numerics(n["sim.dt"], n["sim.precision"])})
+        chosen = study.with_numerics(
+            {"base": Numerics(n["sim.dt"], n["sim.precision"], n.get("sim.solver", "rk4"))}
+        )
     evaluator = TrajectoryEvaluator(chosen, jax.local_devices(), chunk_size)
     evaluator.evaluate(0, chunk_size)  # compiles (or loads) the program the sweep ran
     raw_after = _raw_rate(evaluator, raw_chunks)

@@ -1,5 +1,5 @@
-"""The pilot that chooses a study's step and precision: its statistics, its candidates, its
-spread of points, and a sweep that runs, records, reuses and reports its choice."""
+"""The pilot that chooses a study's step, method and precision: its statistics, its candidates,
+its spread of points, and a sweep that runs, records, reuses and reports its choice."""
 
 import json
 import math
@@ -13,10 +13,12 @@ from quadjax.config.files import ConfigError
 from quadjax.config.study import Numerics, Pilot, load_study
 from quadjax.engine import pilot
 from quadjax.engine.runner import run_sweep
+from quadjax.simulation.solvers import Heun
 
 # Two grid points of 64 seeds on a 1 s horizon; the pilot takes a quarter of the 128
-# trajectories as pairs: both points, 16 seeds each (pilot_size). One cheaper candidate (10 ms, 64-bit) keeps the
-# programs to compile to two, shared with the sweeps below through the chunk size.
+# trajectories as pairs: both points, 16 seeds each (pilot_size). The cheapest candidate, Heun
+# at 10 ms in 64 bits, is accepted there, which keeps the programs to compile to two (the
+# reference's and Heun's), shared with the sweeps below through the chunk size.
 CHUNK = 32
 STUDY = {
     "name": "piloted",
@@ -24,7 +26,13 @@ STUDY = {
     "axes": {"initial_error.magnitude": [0.1, 1.0]},
     "n_seeds": 64,
     "seed": 3,
-    "pilot": {"step_factors": [4], "precisions": [64], "share": 0.25, "min_pairs": 32},
+    "pilot": {
+        "step_factors": [4],
+        "precisions": [64],
+        "solvers": ["heun"],
+        "share": 0.25,
+        "min_pairs": 32,
+    },
 }
 SHORT = ["sim.t_final=1.0"]  # the horizon, given as a user's --set would give it
 
@@ -132,11 +140,17 @@ def test_candidates_are_divisors_of_the_period_cheapest_first():
     paper = load_study({"name": "c", "base": "paper.yaml", "axes": {"observer.theta": [1, 2]}})
     options = pilot.candidates(paper, 0)
     reference = paper.scenario_numerics(0)
-    assert reference == Numerics(0.0025, 64)
+    assert reference == Numerics(0.0025, 64, "rk4")
     costs = [pilot.relative_cost(n, reference, 0.01) for n in options]
     assert costs == sorted(costs) and max(costs) < 1.0
-    assert options[0] == Numerics(0.01, 32)
+    # per period: (evaluations + 4 for the per-period work) x 0.6 in 32 bits, against RK4's
+    # (4 x 4 + 4) at 2.5 ms: Heun at 10 ms (2 + 4) x 0.6 / 20, then RK4 at 10 ms (4 + 4) x 0.6
+    # / 20, which ties with Heun at 5 ms and goes first (the coarser step)
+    assert options[:3] == [Numerics(0.01, 32, "heun"), Numerics(0.01, 32, "rk4"),
+                           Numerics(0.005, 32, "heun")]  # fmt: skip
+    assert costs[:2] == [pytest.approx(0.18), pytest.approx(0.24)]
     assert {n.dt for n in options} == {0.01, 0.005, 0.0025}
+    assert {n.solver for n in options} == {"rk4", "heun"}
     assert reference not in options
     # a step that does not divide the sensor period is not tried
     odd = load_study({**paper.config.model_dump(exclude={"pilot", "numerics"}),
@@ -149,8 +163,14 @@ def test_keys_the_study_fixes_are_not_piloted():
     step_fixed = load_study(base, ["sim.dt=0.005"])
     assert step_fixed.fixed == [frozenset({"sim.dt"})]
     assert {n.dt for n in pilot.candidates(step_fixed, 0)} == {0.005}
+    assert {n.solver for n in pilot.candidates(step_fixed, 0)} == {"rk4"}  # with its method
     both = load_study(base, ["sim.dt=0.005", "sim.precision=64"])
     assert not both.needs_pilot
+    # a fixed method leaves the step and the precision to the pilot
+    method_fixed = load_study(base, ["sim.solver=rk4"])
+    assert method_fixed.piloted_keys(0) == {"sim.dt", "sim.precision"}
+    assert {n.solver for n in pilot.candidates(method_fixed, 0)} == {"rk4"}
+    assert {n.dt for n in pilot.candidates(method_fixed, 0)} == {0.01, 0.005, 0.0025}
     assert not load_study({**base, "pilot": False}).needs_pilot
     # a variant that fixes its step; the other is piloted
     variants = load_study({**base, "variants": [{"name": "fine", "sim.dt": 0.00125}, {}]})
@@ -175,18 +195,21 @@ def test_a_step_that_leaves_a_sliding_mode_unstable_is_not_tried():
     assert pilot.fast_modes(stiff, 0) == {"position surfaces (k_xi k0)": -400,
                                           "yaw surface (k_psi k0)": -100,
                                           "observer error (Theta)": -2}  # fmt: skip
-    steps, refused = pilot.candidate_steps(stiff, 0)
-    assert steps == [0.0025, 0.005] and list(refused) == [0.01]
-    assert refused[0.01] == [
+    integrations, refused = pilot.candidate_integrations(stiff, 0)
+    assert integrations == [("rk4", 0.0025), ("rk4", 0.005), ("heun", 0.0025)]
+    assert list(refused) == [("rk4", 0.01), ("heun", 0.01), ("heun", 0.005)]
+    assert refused["rk4", 0.01] == [
         "position surfaces (k_xi k0): h|lambda| = 4 > 0.9 x RK4's stability limit 2.79"
     ]
-    assert {n.dt for n in pilot.candidates(stiff, 0)} == {0.0025, 0.005}
+    # Heun's real stability interval is [-2, 0]: 400 x 5 ms = 2 > 1.8
+    assert refused["heun", 0.005] == [
+        "position surfaces (k_xi k0): h|lambda| = 2 > 0.9 x Heun's stability limit 2"
+    ]
+    assert {(n.solver, n.dt) for n in pilot.candidates(stiff, 0)} == set(integrations)
     near = {**base, "axes": {"controller.k_xi": [27.0]}}
-    assert 0.01 in pilot.candidate_steps(load_study(near), 0)[1]
-    assert (
-        0.01
-        in pilot.candidate_steps(load_study({**near, "pilot": {"stability_margin": 1.0}}), 0)[0]
-    )
+    assert ("rk4", 0.01) in pilot.candidate_integrations(load_study(near), 0)[1]
+    loose = load_study({**near, "pilot": {"stability_margin": 1.0}})
+    assert ("rk4", 0.01) in pilot.candidate_integrations(loose, 0)[0]
     sign = load_study(base, ["controller.switching=sign"])
     assert list(pilot.fast_modes(sign, 0)) == ["observer error (Theta)"]
     twisting = load_study(base, ["controller.kind=super_twisting", "controller.k2_xi=40"])
@@ -199,22 +222,22 @@ def test_a_step_that_leaves_a_sliding_mode_unstable_is_not_tried():
                  "observer.theta": {"bounds": [0.5, 8], "scale": "log"}},
         "initial": 4, "budget": 64}})  # fmt: skip
     assert pilot.fast_modes(box, 0)["position surfaces (k_xi k0)"] == pytest.approx(-600)
-    assert pilot.candidate_steps(box, 0)[0] == [0.0025]
+    assert pilot.candidate_integrations(box, 0)[0] == [("rk4", 0.0025), ("heun", 0.0025)]
 
 
 def test_refused_steps_are_in_the_pilots_table_without_a_trajectory():
     """With the only cheaper step refused and the precision fixed, nothing is run: the table
     says which candidate was left out and why, and the variant keeps its reference."""
     doc = {"name": "r", "base": "paper.yaml", "axes": {"controller.k_xi": [10.0, 40.0]},
-           "n_seeds": 256, "pilot": {"step_factors": [4], "precisions": [64]}}  # fmt: skip
+           "n_seeds": 256, "pilot": {"step_factors": [4], "precisions": [64], "solvers": []}}  # fmt: skip
     result = pilot.run_pilot(load_study(doc), devices=None, chunk_size=64, log=lambda line: None)
     assert result.trajectories == 0
-    assert result.numerics == {"base": {"sim.dt": 0.0025, "sim.precision": 64}}
+    assert result.numerics == {"base": {"sim.dt": 0.0025, "sim.precision": 64, "sim.solver": "rk4"}}
     assert result.reasons["base"] == "no cheaper step resolves the loop's fast modes"
     (row,) = result.rows
-    assert (row.dt, row.pairs, row.accepted) == (0.01, 0, False)
+    assert (row.solver, row.dt, row.pairs, row.accepted) == ("rk4", 0.01, 0, False)
     assert "position surfaces" in row.reasons[0]
-    assert "not tried (position surfaces" in result.lines()[0]
+    assert "rk4 10 ms 64-bit, cost 0.40: not tried (position surfaces" in result.lines()[0]
     assert row.reasons[0] in result.csv()
 
 
@@ -266,7 +289,8 @@ def test_a_study_smaller_than_its_pilot_runs_at_its_reference(tmp_path):
     report = run_sweep(small, tmp_path / "small", chunk_size=CHUNK, progress=False)
     assert report.pilot.trajectories == 0 and report.pilot.rows == []
     assert "too small for its pilot" in report.pilot.reasons["base"]
-    assert report.pilot.numerics["base"] == {"sim.dt": 0.0025, "sim.precision": 64}
+    assert report.pilot.numerics["base"] == {"sim.dt": 0.0025, "sim.precision": 64,
+                                             "sim.solver": "rk4"}  # fmt: skip
 
 
 # --- a piloted sweep end to end --------------------------------------------------------------
@@ -296,13 +320,19 @@ def test_the_pilot_pairs_the_studys_own_trajectories(piloted, tmp_path):
     setting (same draws, same program): its pairs are the study's."""
     out, report, _ = piloted
     (row,) = report.pilot.rows
-    assert (row.pairs, row.dt, row.precision) == (32, 0.01, 64)
+    assert (row.pairs, row.solver, row.dt, row.precision, row.chosen) == (
+        32,
+        "heun",
+        0.01,
+        64,
+        True,
+    )
     assert report.pilot.trajectories == 64
     full = study()
     points = pilot.pilot_points(full, 0, 2)
     np.testing.assert_array_equal(points, [0, 1])
-    ours = pilot._evaluate(full, points, 16, Numerics(0.01, 64), _devices(), CHUNK)
-    at_10ms = load_study(STUDY, [*SHORT, "sim.dt=0.01", "sim.precision=64"])
+    ours = pilot._evaluate(full, points, 16, Numerics(0.01, 64, "heun"), _devices(), CHUNK)
+    at_10ms = load_study(STUDY, [*SHORT, "sim.dt=0.01", "sim.precision=64", "sim.solver=heun"])
     run_sweep(at_10ms, tmp_path / "10ms", chunk_size=CHUNK, progress=False)
     swept = xr.open_zarr(tmp_path / "10ms" / "results.zarr").load()
     for name in ("position_rms_window", "peak_tilt", "diverged"):
@@ -314,17 +344,19 @@ def test_the_choice_is_what_ran_and_is_recorded(piloted, tmp_path):
     out, report, lines = piloted
     chosen = report.pilot.numerics["base"]
     resolved = yaml.safe_load((out / "study.yaml").read_text())
-    assert resolved["numerics"]["base"] == {"dt": chosen["sim.dt"],
-                                            "precision": chosen["sim.precision"]}  # fmt: skip
+    recorded = {"dt": chosen["sim.dt"], "precision": chosen["sim.precision"],
+                "solver": chosen["sim.solver"]}  # fmt: skip
+    assert chosen["sim.solver"] == "heun"
+    assert resolved["numerics"]["base"] == recorded
     ds = xr.open_zarr(out / "results.zarr")
-    assert json.loads(ds.attrs["numerics"])["base"] == {"dt": chosen["sim.dt"],
-                                                        "precision": chosen["sim.precision"]}  # fmt: skip
+    assert json.loads(ds.attrs["numerics"])["base"] == recorded
     table = (out / "pilot.csv").read_text().splitlines()
-    assert table[0].startswith("variant,dt,precision,cost,pairs") and len(table) == 2
-    assert any("flips" in line for line in lines)
-    # the same study with its step and precision fixed by --set computes the same numbers
+    assert table[0].startswith("variant,solver,dt,precision,cost,pairs") and len(table) == 2
+    assert any("heun 10 ms 64-bit" in line and "chosen" in line for line in lines)
+    # the same study with its step, precision and method fixed by --set computes the same numbers
     fixed = load_study(STUDY, [*SHORT, f"sim.dt={chosen['sim.dt']}",
-                               f"sim.precision={chosen['sim.precision']}"])  # fmt: skip
+                               f"sim.precision={chosen['sim.precision']}",
+                               f"sim.solver={chosen['sim.solver']}"])  # fmt: skip
     assert not fixed.needs_pilot
     run_sweep(fixed, tmp_path / "fixed", chunk_size=CHUNK, progress=False)
     other = xr.open_zarr(tmp_path / "fixed" / "results.zarr").load()
@@ -351,13 +383,15 @@ def test_a_resumed_or_repeated_study_reuses_its_pilot(piloted, tmp_path):
 
 @shares_the_sweep
 def test_tight_tolerances_keep_the_reference_and_say_why(tmp_path):
-    strict = study(pilot={**STUDY["pilot"], "metric_tolerance": {"median": 1e-9, "q95": 1e-9}})
+    strict = study(pilot={**STUDY["pilot"], "solvers": [],
+                          "metric_tolerance": {"median": 1e-9, "q95": 1e-9}})  # fmt: skip
     lines = []
     report = run_sweep(strict, tmp_path / "strict", chunk_size=CHUNK, progress=False,
                        log=lines.append)  # fmt: skip
     (row,) = report.pilot.rows
     assert not row.accepted and not row.chosen and any("shifted" in r for r in row.reasons)
-    assert report.pilot.numerics["base"] == {"sim.dt": 0.0025, "sim.precision": 64}
+    assert report.pilot.numerics["base"] == {"sim.dt": 0.0025, "sim.precision": 64,
+                                             "sim.solver": "rk4"}  # fmt: skip
     assert "no candidate was accepted" in report.pilot.reasons["base"]
     assert any("rejected" in line for line in lines)
 
@@ -370,3 +404,10 @@ def test_the_hash_covers_the_choice_not_how_it_was_made():
     assert study(pilot=False).digest() == plain.digest()
     # a variant the pilot left at its reference hashes as before its pilot
     assert plain.with_numerics({"base": Numerics(0.0025, 64)}).digest() == plain.digest()
+    # another method is another computation; the scenario's own is not recorded, so a study
+    # written before the pilot chose methods (no solver in its numerics) hashes the same
+    heun = plain.with_numerics({"base": Numerics(0.01, 64, "heun")})
+    assert heun.digest() not in (plain.digest(), chosen.digest())
+    assert heun.numerics(0) == Numerics(0.01, 64, "heun")
+    assert chosen.config.numerics["base"].solver is None
+    assert heun.variant_spec(0).solver == Heun()

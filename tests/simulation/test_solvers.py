@@ -213,6 +213,23 @@ def test_the_stage_loops_refuse_a_tableau_with_a_longer_history():
 
 
 @pytest.mark.parametrize("name", list(SOLVERS))
+def test_evaluations_count_the_vector_fields_calls(name):
+    """What the pilot's cost model counts: the calls of the vector field that a fixed-step solve
+    of 1, 2 and 4 steps makes from a fresh start (as each sensor period starts)."""
+    solver, calls = SOLVERS[name].fixed_step_solver(), []
+    term = diffrax.ODETerm(lambda t, y, args: calls.append(t) or field(t, y, args))
+    for steps in (1, 2, 4):
+        calls.clear()
+        y, state = Y0, solver.init(term, 0.0, 0.1, Y0, None)
+        for i in range(steps):
+            y, _, _, state, _ = solver.step(term, 0.1 * i, 0.1 * (i + 1), y, None, state, False)
+        assert len(calls) == solver.tableau.evaluations(steps), (name, steps)
+    # RK4: 4 a step; Heun: 2; Bosh3 (first same as last): 1 + 3 a step
+    assert (SOLVERS["rk4"].tableau.evaluations(4), SOLVERS["heun"].tableau.evaluations(1),
+            SOLVERS["bosh3"].tableau.evaluations(1)) == (16, 2, 4)  # fmt: skip
+
+
+@pytest.mark.parametrize("name", list(SOLVERS))
 def test_the_stability_function_is_one_step_on_a_linear_mode(name):
     """R(z) from the tableau against one step of the solver itself on y' = lam y, complex lam as
     the real system [[a, -b], [b, a]]: the step maps (1, 0) to (Re R, Im R)."""
