@@ -20,6 +20,7 @@ import argparse
 import io
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +73,31 @@ def _points(name: str, new_dir: Path, ref_dir: Path):
     ]
     low, high = clopper_pearson(np.round(frame["rate_reference"] * n), n)
     frame["ci_low_reference"], frame["ci_high_reference"] = low, high
+    for metric, shifts in _metric_shifts(new, ref).items():
+        per_point = shifts.reshape(len(frame), -1)
+        frame[f"{metric}_shifts"] = list(per_point)  # kept for the totals, not written
+        with warnings.catch_warnings():  # a point where every trajectory diverged: NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            frame[f"{metric}_shift_median"] = np.nanmedian(per_point, axis=1)
+            frame[f"{metric}_shift_q95"] = np.nanquantile(per_point, 0.95, axis=1)
     return frame
+
+
+def _metric_shifts(new, ref) -> dict:
+    """Per metric the pilot judges, the paired relative shift |m_new - m_ref| / max(|m_ref|,
+    floor) of every trajectory, shaped (points, seeds) in the dataset's order (NaN where either
+    is not finite), as :func:`quadjax.engine.pilot.compare` measures it."""
+    from quadjax.engine.pilot import METRIC_FLOORS
+
+    dims = [d for d in new["diverged"].dims if d != "seed"] + ["seed"]
+    out = {}
+    for metric, floor in METRIC_FLOORS.items():
+        r = ref[metric].transpose(*dims).values.astype(float)
+        k = new[metric].transpose(*dims).values.astype(float)
+        shift = np.abs(k - r) / np.maximum(np.abs(r), floor)
+        shift[~(np.isfinite(r) & np.isfinite(k))] = np.nan
+        out[metric] = shift.reshape(-1, shift.shape[-1])
+    return out
 
 
 def _replaced(name: str, rev: str, frame):
@@ -125,6 +150,18 @@ def summary(everything) -> list[str]:
         f"{(near['rate_new'] - near['rate_reference']).abs().max():.3f} | "
         f"{int(near['extra_divergences'].sum())} |",
     ]
+    lines += ["", "The metrics the success criterion reads, paired relative shift over the same "
+              "pairs (the pilot's measure and floors; its tolerance: median 1 %, 95th percentile "
+              "5 %):", "", "| metric | median, every pair | 95th pct, every pair | median, near "
+              "the boundary | 95th pct, near the boundary |", "|---|---|---|---|---|"]  # fmt: skip
+    for column in [c for c in frame.columns if c.endswith("_shifts")]:
+        cells = []
+        for points in (frame, near):
+            shifts = np.concatenate([*points[column], []])
+            shifts = shifts[np.isfinite(shifts)]
+            cells += [f"{np.median(shifts):.2%}", f"{np.quantile(shifts, 0.95):.2%}"] if len(
+                shifts) else ["n/a", "n/a"]  # fmt: skip
+        lines.append(f"| {column[: -len('_shifts')]} | " + " | ".join(cells) + " |")
     lines += ["", f"Largest success-rate shift at a point: {largest_big}. The totals count a study "
               "rerun with more seeds (`--extra`) in place of its shipped run, whose seeds it "
               "contains."]  # fmt: skip
@@ -205,7 +242,9 @@ def main(argv=None):
             frames.append(frame)
     frame = pd.concat(frames, ignore_index=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    frame.to_csv(args.out / "points.csv", index=False)
+    frame.drop(columns=[c for c in frame.columns if c.endswith("_shifts")]).to_csv(
+        args.out / "points.csv", index=False
+    )
     lines = ["# Piloted step and precision against the reference", "",
              f"`python studies/numerics_check.py --new NEW --reference REF"
              f"{' --replaced ' + args.replaced if args.replaced else ''}"
