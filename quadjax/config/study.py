@@ -133,8 +133,9 @@ class Pilot(_Strict):
 
     enabled: bool = True
     step_factors: Annotated[list[Annotated[int, Field(ge=2)]], Field(min_length=0)] = [4, 2]
-    # Runge-Kutta methods tried besides the reference's, at each step (those cheaper per period)
-    solvers: list[SolverName] = ["heun"]
+    # Runge-Kutta methods tried besides the reference's, at each step, where they are cheaper
+    # per period (opt-in: docs/performance.md says why Heun is not tried by default)
+    solvers: list[SolverName] = []
     precisions: list[Literal[32, 64]] = [32, 64]
     points: Annotated[int, Field(ge=1)] = 16  # grid points of each variant, at most
     share: Annotated[float, Field(gt=0, le=0.25)] = 0.02  # pairs / the variant's trajectories

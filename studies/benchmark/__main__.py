@@ -71,6 +71,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                          default=[64, 32], help="bits of the compared runs (64 32)")  # fmt: skip
     compare.add_argument("--compare-set", action="append", default=[], metavar="KEY=VALUE",
                          help="a --set override passed to both trees' sweeps (repeatable)")  # fmt: skip
+    compare.add_argument("--compare-current-study", action="append", default=[],
+                         metavar="YAML",
+                         help="a third arm: this tree again, this line added to its study")  # fmt: skip
     args = parser.parse_args(argv)
     if "compare" in args.only and not args.compare:
         parser.error("--only compare needs --compare REV")
@@ -136,6 +139,7 @@ def sections(args, setup: Setup) -> dict:
             repeats=args.repeats,
             precisions=tuple(args.compare_precisions),
             sets=args.compare_set,
+            current_study=args.compare_current_study,
         ),  # fmt: skip
     }
 

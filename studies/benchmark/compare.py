@@ -14,6 +14,11 @@ Whole processes are timed. Per tree and round: the wall times, the start-up (the
 wall time) and the sustained rate ``(N_big - N_small) / (t_big - t_small)``, in which start-up
 cancels; over the rounds, their median with min and max, and the ratio of the sustained rates
 (this tree over the commit's, paired by round).
+
+With ``current_study`` (``--compare-current-study``, YAML lines such as
+``"pilot: {solvers: [heun]}"``) a third arm runs this tree again on its study with those lines
+added (an option the commit does not know), in turn between the two, with its own cache; its
+ratio to the commit is reported beside the first.
 """
 
 from __future__ import annotations
@@ -79,6 +84,7 @@ def compare(
     repeats: int = 3,
     precisions=(64, 32),
     sets=(),
+    current_study=(),
 ) -> dict:
     """This tree (``current``) against commit ``rev``: see the module docstring."""
     if big <= SMALL:
@@ -88,7 +94,9 @@ def compare(
     tree = tmp / "tree"
     try:
         git("worktree", "add", "--detach", str(tree), commit)
-        return _compare(setup, rev, commit, tmp, tree, big, repeats, precisions, list(sets))
+        return _compare(
+            setup, rev, commit, tmp, tree, big, repeats, precisions, list(sets), list(current_study)
+        )
     finally:
         try:
             git("worktree", "remove", "--force", str(tree))
@@ -98,8 +106,9 @@ def compare(
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _compare(setup, rev, commit, tmp, rev_tree, big, repeats, precisions, sets) -> dict:
-    trees = {"current": ROOT, "rev": rev_tree}
+def _compare(setup, rev, commit, tmp, rev_tree, big, repeats, precisions, sets,
+             current_study=()) -> dict:  # fmt: skip
+    trees = {"current": ROOT, **({"current_set": ROOT} if current_study else {}), "rev": rev_tree}
     for root in trees.values():
         check_cli(root)
     sizes = (SMALL, big)
@@ -109,7 +118,10 @@ def _compare(setup, rev, commit, tmp, rev_tree, big, repeats, precisions, sets) 
             studies[label, n] = tmp / "studies" / f"{label}-{n}.yaml"
             studies[label, n].parent.mkdir(parents=True, exist_ok=True)
             base = root / "configs" / "paper.yaml"
-            studies[label, n].write_text(study_text("bench", n, setup.horizon_s, base=base))
+            text = study_text("bench", n, setup.horizon_s, base=base)
+            if label == "current_set":
+                text += "".join(f"{line}\n" for line in current_study)
+            studies[label, n].write_text(text)
     set_args = [arg for item in sets for arg in ("--set", item)]
     result = {
         "rev": rev,
@@ -120,7 +132,8 @@ def _compare(setup, rev, commit, tmp, rev_tree, big, repeats, precisions, sets) 
         "seeds": list(sizes),
         "repeats": repeats,
         "set": sets,
-        "order": "per round: current small, current big, rev small, rev big",
+        "current_set": list(current_study),
+        "order": "per round: " + ", ".join(f"{label} small, {label} big" for label in trees),
         "precisions": {},
     }
     for bits in precisions:
@@ -154,19 +167,31 @@ def _compare(setup, rev, commit, tmp, rev_tree, big, repeats, precisions, sets) 
                     "sustained_trajectories_per_s": sustained_rate(SMALL, t_small, big, t_big),
                     "pilot": {str(n): pilots[n] for n in sizes},
                 }
-            rates = [row[label]["sustained_trajectories_per_s"] for label in trees]
-            row["ratio"] = rates[0] / rates[1] if None not in rates else None
+            rates = {label: row[label]["sustained_trajectories_per_s"] for label in trees}
+            for label, key in (("current", "ratio"), ("current_set", "ratio_set")):
+                if label in trees:
+                    known = None not in (rates[label], rates["rev"])
+                    row[key] = rates[label] / rates["rev"] if known else None
             rounds.append(row)
             ratio = (
                 "n/a (a big run was not slower)" if row["ratio"] is None else f"{row['ratio']:.2f}"
             )
+            extra = ""
+            if current_study:
+                with_set = row["current_set"]
+                extra = (f"; with {'; '.join(current_study)} {with_set['small_wall_s']:.1f} s / "
+                         f"{with_set['big_wall_s']:.1f} s, ratio "
+                         + ("n/a" if row["ratio_set"] is None else f"{row['ratio_set']:.2f}"))  # fmt: skip
             print(
                 f"  {bits}-bit round {r + 1}: current {row['current']['small_wall_s']:.1f} s / "
                 f"{row['current']['big_wall_s']:.1f} s, {rev} {row['rev']['small_wall_s']:.1f} s"
-                f" / {row['rev']['big_wall_s']:.1f} s (small / big); sustained ratio {ratio}",
+                f" / {row['rev']['big_wall_s']:.1f} s (small / big); sustained ratio {ratio}"
+                + extra,
                 flush=True,
             )
         summary = {"rounds": rounds, "ratio": spread(row["ratio"] for row in rounds)}
+        if current_study:
+            summary["ratio_set"] = spread(row["ratio_set"] for row in rounds)
         for label in trees:
             summary[label] = {
                 key: spread(row[label][key] for row in rounds)

@@ -8,8 +8,13 @@ from __future__ import annotations
 
 from .common import Setup, timed
 
-SETTINGS = (("rk4", 0.0025, 64), ("rk4", 0.01, 64), ("rk4", 0.0025, 32), ("rk4", 0.01, 32),
-            ("heun", 0.01, 32))
+SETTINGS = (
+    ("rk4", 0.0025, 64),
+    ("rk4", 0.01, 64),
+    ("rk4", 0.0025, 32),
+    ("rk4", 0.01, 32),
+    ("heun", 0.01, 32),
+)
 
 
 def kernel_profile(setup: Setup, batch: int = 1024) -> list[dict]:

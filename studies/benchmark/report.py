@@ -218,25 +218,31 @@ def compare_lines(c) -> list[str]:
              f"| precision | tree | wall, {small} seeds (start-up) | wall, {big} seeds | "
              "sustained trajectories/s | sustained rate, this tree / rev |",
              "|---|---|---|---|---|---|"]  # fmt: skip
+    arms = [("current", "this tree", "ratio")]
+    if c.get("current_set"):
+        arms.append(("current_set", f"this tree, `{'; '.join(c['current_set'])}`",
+                     "ratio_set"))  # fmt: skip
+    arms.append(("rev", f"`{rev}`", None))
     for bits, p in c["precisions"].items():
-        for label, name in (("current", "this tree"), ("rev", f"`{rev}`")):
+        for label, name, key in arms:
             t = p[label]
-            ratio = _spread(p["ratio"], ".2f") if label == "current" else ""
+            ratio = _spread(p[key], ".2f") if key else ""
             lines.append(f"| {bits}-bit | {name} | {_spread(t['small_wall_s'], '.1f')} s | "
                          f"{_spread(t['big_wall_s'], '.1f')} s | "
                          f"{_spread(t['sustained_trajectories_per_s'], '.0f')} | {ratio} |")  # fmt: skip
     for bits, p in c["precisions"].items():
-        for r, row in enumerate(p["rounds"]):
-            chosen = (row["current"].get("pilot") or {}).get(str(big))
-            if chosen is None:
-                continue
-            n = chosen["numerics"]["base"]
-            lines += ["", f"{bits}-bit round {r + 1}, this tree's {big}-seed sweep: "
+        for label, name, _ in arms[:-1]:
+            for r, row in enumerate(p["rounds"]):
+                chosen = (row[label].get("pilot") or {}).get(str(big))
+                if chosen is None:
+                    continue
+                n = chosen["numerics"]["base"]
+                lines += ["", f"{bits}-bit round {r + 1}, {name}, its {big}-seed sweep: "
                       f"{n.get('sim.solver', 'rk4')} {n['sim.dt'] * 1e3:g} ms, "
                       f"{n['sim.precision']}-bit ({chosen['reasons']['base']}; its pilot: {chosen['trajectories']} "
                       f"trajectories, {chosen['seconds']:.1f} s when it ran: round 1 runs it, "
                       "later rounds read it from the cache)."]  # fmt: skip
-            break
+                break
     if any(value is None for p in c["precisions"].values() for value in p["ratio"]["values"]):
         lines += ["", "n/a: in some rounds the big sweep took no longer than the small one (the "
                   "difference was within the start-up's noise); more `--compare-seeds` resolve it."]  # fmt: skip

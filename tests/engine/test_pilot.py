@@ -137,7 +137,10 @@ def test_compare_rejects_extra_divergences_and_metric_shifts():
 
 
 def test_candidates_are_divisors_of_the_period_cheapest_first():
-    paper = load_study({"name": "c", "base": "paper.yaml", "axes": {"observer.theta": [1, 2]}})
+    plain = load_study({"name": "c", "base": "paper.yaml", "axes": {"observer.theta": [1, 2]}})
+    assert {n.solver for n in pilot.candidates(plain, 0)} == {"rk4"}  # other methods: opt-in
+    paper = load_study({**plain.config.model_dump(exclude={"pilot", "numerics"}),
+                        "pilot": {"solvers": ["heun"]}})  # fmt: skip
     options = pilot.candidates(paper, 0)
     reference = paper.scenario_numerics(0)
     assert reference == Numerics(0.0025, 64, "rk4")
@@ -159,7 +162,8 @@ def test_candidates_are_divisors_of_the_period_cheapest_first():
 
 
 def test_keys_the_study_fixes_are_not_piloted():
-    base = {"name": "f", "base": "paper.yaml", "axes": {"observer.theta": [1, 2]}}
+    base = {"name": "f", "base": "paper.yaml", "axes": {"observer.theta": [1, 2]},
+            "pilot": {"solvers": ["heun"]}}  # fmt: skip
     step_fixed = load_study(base, ["sim.dt=0.005"])
     assert step_fixed.fixed == [frozenset({"sim.dt"})]
     assert {n.dt for n in pilot.candidates(step_fixed, 0)} == {0.005}
@@ -191,7 +195,7 @@ def test_a_step_that_leaves_a_sliding_mode_unstable_is_not_tried():
     keeps it. Sign switching has no linear reaching mode; super-twisting with tanh has
     +-i sqrt(k2 k0) on each surface; the Riccati observer's error poles sit at -Theta."""
     base = {"name": "s", "base": "paper.yaml", "axes": {"controller.k_xi": [10.0, 40.0]}}
-    stiff = load_study(base)
+    stiff = load_study({**base, "pilot": {"solvers": ["heun"]}})
     assert pilot.fast_modes(stiff, 0) == {"position surfaces (k_xi k0)": -400,
                                           "yaw surface (k_psi k0)": -100,
                                           "observer error (Theta)": -2}  # fmt: skip
@@ -217,7 +221,7 @@ def test_a_step_that_leaves_a_sliding_mode_unstable_is_not_tried():
     assert modes["position surfaces (k2_xi k0)"] == pytest.approx(20j)
     assert modes["yaw surface (k2_psi k0)"] == pytest.approx(10j)
     # an adaptive box is judged at its corners, not only at its initial design
-    box = load_study({"name": "a", "base": "paper.yaml", "n_seeds": 4, "adaptive": {
+    box = load_study({"name": "a", "base": "paper.yaml", "n_seeds": 4, "pilot": {"solvers": ["heun"]}, "adaptive": {
         "axes": {"controller.k_xi": {"bounds": [3, 60], "scale": "log"},
                  "observer.theta": {"bounds": [0.5, 8], "scale": "log"}},
         "initial": 4, "budget": 64}})  # fmt: skip
