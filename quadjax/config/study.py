@@ -314,9 +314,9 @@ class Study:
         chosen = self.config.numerics.get(self.labels[variant])
         if chosen is None:
             return self.scenario_numerics(variant)
-        return self._numerics(variant, chosen.model_dump())
+        return self.recorded_numerics(variant, chosen.model_dump())
 
-    def _numerics(self, variant: int, recorded: Mapping) -> Numerics:
+    def recorded_numerics(self, variant: int, recorded: Mapping) -> Numerics:
         """A recorded choice (``dt``, ``precision``, ``solver``: None or absent is the
         scenario's method, as in files written before the pilot chose methods)."""
         solver = recorded.get("solver") or self.scenario_numerics(variant).solver
@@ -416,7 +416,7 @@ class Study:
             label: recorded
             for v, label in enumerate(self.labels)
             if (recorded := doc.get("numerics", {}).get(label)) is not None
-            and self._numerics(v, recorded) != self.scenario_numerics(v)
+            and self.recorded_numerics(v, recorded) != self.scenario_numerics(v)
         }
         doc.pop("numerics", None)
         if changed:

@@ -401,7 +401,8 @@ def refused_row(variant: str, numerics: Numerics, cost: float, reasons: list[str
     """The table's line for a candidate left out before any trajectory ran."""
     nan = float("nan")
     return CandidateRow(
-        variant=variant, solver=numerics.solver, dt=numerics.dt, precision=numerics.precision, cost=cost, pairs=0,
+        variant=variant, solver=numerics.solver, dt=numerics.dt, precision=numerics.precision,
+        cost=cost, pairs=0,
         ref_only=0, candidate_only=0, p_value=nan, rate_shift=nan, worst_point_shift=nan,
         boundary_points=0, extra_divergences=0, reasons=list(reasons),
     )  # fmt: skip
@@ -577,8 +578,8 @@ def choose_numerics(study: Study, out: Path | None, devices, chunk_size: int, lo
     for line in result.lines():
         log(line)
     chosen = {
-        label: Numerics(n["sim.dt"], n["sim.precision"],
-                        n.get("sim.solver") or study.scenario_numerics(study.labels.index(label)).solver)
+        label: study.recorded_numerics(study.labels.index(label), {
+            "dt": n["sim.dt"], "precision": n["sim.precision"], "solver": n.get("sim.solver")})
         for label, n in result.numerics.items()
     }  # fmt: skip
     return study.with_numerics(chosen), result

@@ -137,7 +137,7 @@ def _compare(setup, rev, commit, tmp, rev_tree, big, repeats, precisions, sets,
         "precisions": {},
     }
     for bits in precisions:
-        caches = {label: tmp / f"cache-{label}" for label in trees}  # empty at the start
+        caches = {label: tmp / f"cache-{label}-{bits}" for label in trees}  # empty at the start
         rounds = []
         for r in range(repeats):
             row = {}
