@@ -693,11 +693,14 @@ def expand_study_mapping(study: Mapping) -> dict:
 
 def apply_study_overrides(raw: dict, overrides: list[str], source: str) -> dict:
     """``--set`` for studies: ``n_seeds=4`` sets a study key, ``adaptive.budget=4000`` one of an
-    adaptive map's, ``axes.plant.m=[0.5, 0.6]`` an axis, and any scenario key
-    (``sensor.noise_std=0``) goes into the inline scenario."""
+    adaptive map's, ``pilot.solvers=[heun]`` one of the pilot's (``pilot: false`` stays off),
+    ``axes.plant.m=[0.5, 0.6]`` an axis, and any scenario key (``sensor.noise_std=0``) goes into
+    the inline scenario."""
     fields = set(StudyConfig.model_fields)
+    if isinstance(raw.get("pilot"), bool) and any(o.strip().startswith("pilot.") for o in overrides):
+        raw = {**raw, "pilot": {"enabled": raw["pilot"]}}
     return apply_file_overrides(raw, overrides, source, fields, ("axes", "scenario"),
-                                nested_fields={"adaptive"})  # fmt: skip
+                                nested_fields={"adaptive", "pilot"})  # fmt: skip
 
 
 def draw_bounds(config: StudyConfig) -> tuple[float, ...]:

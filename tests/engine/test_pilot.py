@@ -255,6 +255,21 @@ def test_a_bad_pilot_setting_or_numerics_label_is_named_in_one_line():
         load_study({**base, "pilot": {"share": 0.5}})
     with pytest.raises(ConfigError, match="numerics.foo: not a variant; variants: base"):
         load_study({**base, "numerics": {"foo": {"dt": 0.01, "precision": 32}}})
+    with pytest.raises(
+        ConfigError, match=r"pilot\.solvers\[0\]: input should be .*'rk4'.* \(got 'rk5'\)"
+    ):
+        load_study(base, ["pilot.solvers=[rk5]"])
+
+
+def test_set_reaches_the_pilots_settings():
+    base = {"name": "b", "axes": {"observer.theta": [1, 2]}}
+    offered = load_study(base, ["pilot.solvers=[heun]", "pilot.metric_tolerance.median=0.005"])
+    assert offered.config.pilot.solvers == ["heun"]
+    assert offered.config.pilot.metric_tolerance.median == 0.005
+    assert {n.solver for n in pilot.candidates(offered, 0)} == {"rk4", "heun"}
+    off = load_study({**base, "pilot": False}, ["pilot.solvers=[heun]"])  # stays off
+    assert not off.config.pilot.enabled and off.config.pilot.solvers == ["heun"]
+    assert not load_study(base, ["pilot=false"]).needs_pilot
 
 
 def test_pilot_points_take_the_corners_then_spread_out():
