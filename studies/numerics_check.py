@@ -36,6 +36,7 @@ def _points(name: str, new_dir: Path, ref_dir: Path):
 
     import quadjax
     from quadjax.analysis.cells import clopper_pearson, grid_dims
+    from quadjax.config.study import DEFAULT_SOLVER
 
     new, ref = quadjax.open_results(new_dir / name), quadjax.open_results(ref_dir / name)
     ok_new, ok_ref = quadjax.success(new), quadjax.success(ref)
@@ -68,7 +69,7 @@ def _points(name: str, new_dir: Path, ref_dir: Path):
         for v in (frame["variant"] if label is not None else ["base"] * len(frame))
     ]
     frame["solver"] = [
-        numerics[str(v) if label is not None else "base"].get("solver", "rk4")
+        numerics[str(v) if label is not None else "base"].get("solver", DEFAULT_SOLVER)
         for v in (frame["variant"] if label is not None else ["base"] * len(frame))
     ]
     low, high = clopper_pearson(np.round(frame["rate_reference"] * n), n)

@@ -163,14 +163,18 @@ def spot_check_4d(results, magnitudes=(0.1, 0.3, 1.0), seeds: int = 128):
     import pandas as pd
 
     from quadjax.analysis.cells import clopper_pearson
+    from quadjax.config.study import DEFAULT_SOLVER
 
     study = yaml_load(results / "study.yaml")
     numerics = json.loads((results / "pilot.json").read_text())["numerics"]["base"]
     doc = {
         "name": "region_4d_spot_check",
         "base": str(ROOT / "configs" / "paper.yaml"),
-        "scenario": {"sim.dt": numerics["sim.dt"], "sim.precision": numerics["sim.precision"],
-                     "sim.solver": numerics.get("sim.solver", "rk4")},
+        "scenario": {
+            "sim.dt": numerics["sim.dt"],
+            "sim.precision": numerics["sim.precision"],
+            "sim.solver": numerics.get("sim.solver", DEFAULT_SOLVER),
+        },
         "axes": {"initial_error.magnitude": list(magnitudes)},
         "initial_error": study["initial_error"],
         "n_seeds": seeds,

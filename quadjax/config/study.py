@@ -125,6 +125,8 @@ class MetricTolerance(_Strict):
 
 
 SolverName = Literal[tuple(CHOICES["sim.solver"].options)]
+# the method of a file written before the pilot recorded methods (they only ever chose steps)
+DEFAULT_SOLVER = CHOICES["sim.solver"].default
 
 
 class Pilot(_Strict):
@@ -165,7 +167,7 @@ class Numerics:
 
     dt: float
     precision: int
-    solver: str = CHOICES["sim.solver"].default
+    solver: str = DEFAULT_SOLVER
 
     def label(self) -> str:
         return f"{self.solver} {self.dt * 1e3:g} ms, {self.precision}-bit"

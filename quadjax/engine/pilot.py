@@ -44,7 +44,7 @@ import numpy as np
 
 from ..analysis.success import CRITERION_INPUTS
 from ..config.choices import choice_class
-from ..config.study import Numerics, Study
+from ..config.study import DEFAULT_SOLVER, Numerics, Study
 from . import store
 
 BOUNDARY = (0.1, 0.9)  # reference success rates of the points whose rate must hold closely
@@ -136,7 +136,7 @@ class PilotResult:
 
     @classmethod
     def from_json(cls, doc: dict) -> PilotResult:
-        rows = [CandidateRow(**{"solver": "rk4", **row}) for row in doc["rows"]]  # older: RK4
+        rows = [CandidateRow(**{"solver": DEFAULT_SOLVER, **row}) for row in doc["rows"]]
         return cls(**{**doc, "rows": rows})
 
     def records(self) -> list[dict]:
@@ -198,7 +198,7 @@ class PilotResult:
             )
         for label, reason in self.reasons.items():
             n = self.numerics[label]
-            solver = n.get("sim.solver", "rk4")
+            solver = n.get("sim.solver", DEFAULT_SOLVER)
             out.append(f"  {label}: {solver} {n['sim.dt'] * 1e3:g} ms, {n['sim.precision']}-bit "
                        f"({reason})")  # fmt: skip
         return out
@@ -267,7 +267,8 @@ def compare(variant: str, reference: Numerics, candidate: Numerics, cost: float,
         relative = np.abs(k[both] - r[both]) / np.maximum(np.abs(r[both]), METRIC_FLOORS[name])
         shifts[name] = [float(np.median(relative)), float(np.quantile(relative, 0.95))]
     row = CandidateRow(
-        variant=variant, solver=candidate.solver, dt=candidate.dt, precision=candidate.precision, cost=cost, pairs=n,
+        variant=variant, solver=candidate.solver, dt=candidate.dt, precision=candidate.precision,
+        cost=cost, pairs=n,
         ref_only=b, candidate_only=c, p_value=mcnemar_p_value(b, c),
         rate_shift=(c - b) / n, worst_point_shift=worst, boundary_points=int(near.sum()),
         extra_divergences=extra, metric_shifts=shifts,

@@ -18,6 +18,7 @@ import xarray as xr
 
 from ..analysis.cells import CellTable, clopper_pearson, grid_dims
 from ..analysis.success import success, valid_mask
+from ..config.study import DEFAULT_SOLVER
 from ..simulation.divergence import DIVERGENCE_CHECKS, DIVERGENCE_REASONS
 
 if TYPE_CHECKING:
@@ -266,7 +267,7 @@ def write_report(
         )
     else:
         decisions = "; ".join(
-            f"{label}: {n.get('sim.solver', 'rk4')} {n['sim.dt'] * 1e3:g} ms, "
+            f"{label}: {n.get('sim.solver', DEFAULT_SOLVER)} {n['sim.dt'] * 1e3:g} ms, "
             f"{n['sim.precision']}-bit ({pilot.reasons[label]})"
             for label, n in pilot.numerics.items()
         )

@@ -26,6 +26,8 @@ def stamp_lines(report) -> list[str]:
 
 
 def markdown(report) -> str:
+    from quadjax.config.study import DEFAULT_SOLVER
+
     settings = report["settings"]
     lines = ["# quadjax benchmark", "", *stamp_lines(report), ""]
     for name, message in report.get("errors", {}).items():
@@ -59,14 +61,14 @@ def markdown(report) -> str:
                   "follow from the rest:", "",
                   "| method | step | precision | trajectories/s | per-period work | "
                   "field evaluations/s |", "|---|---|---|---|---|---|"]  # fmt: skip
-        lines += [f"| {r.get('solver', 'rk4')} | {r['dt_ms']:g} ms | {r['precision']}-bit | {r['trajectories_per_s']:.0f} | "
+        lines += [f"| {r.get('solver', DEFAULT_SOLVER)} | {r['dt_ms']:g} ms | {r['precision']}-bit | {r['trajectories_per_s']:.0f} | "
                   f"{r['per_period_share']:.0%} | {r['field_evaluations_per_s'] / 1e6:.2f} M |"
                   for r in report["kernel_profile"]]  # fmt: skip
         lines.append("")
     if report.get("sustained"):
         r = report["sustained"]
         chosen = r["numerics"]
-        at = "" if chosen is None else (f" at the pilot's {chosen.get('sim.solver', 'rk4')} "
+        at = "" if chosen is None else (f" at the pilot's {chosen.get('sim.solver', DEFAULT_SOLVER)} "
                                         f"{chosen['sim.dt'] * 1e3:g} ms, "
                                         f"{chosen['sim.precision']}-bit")  # fmt: skip
         lines += [f"A default `quadjax sweep` of {r['n_trajectories']} trajectories{at} "
@@ -205,6 +207,8 @@ def _spread(s, fmt) -> str:
 
 
 def compare_lines(c) -> list[str]:
+    from quadjax.config.study import DEFAULT_SOLVER
+
     small, big = c["seeds"]
     rev = c["rev"]
     sets = f", with `--set {' '.join(c['set'])}`" if c["set"] else ""
@@ -238,7 +242,7 @@ def compare_lines(c) -> list[str]:
                     continue
                 n = chosen["numerics"]["base"]
                 lines += ["", f"{bits}-bit round {r + 1}, {name}, its {big}-seed sweep: "
-                      f"{n.get('sim.solver', 'rk4')} {n['sim.dt'] * 1e3:g} ms, "
+                      f"{n.get('sim.solver', DEFAULT_SOLVER)} {n['sim.dt'] * 1e3:g} ms, "
                       f"{n['sim.precision']}-bit ({chosen['reasons']['base']}; its pilot: {chosen['trajectories']} "
                       f"trajectories, {chosen['seconds']:.1f} s when it ran: round 1 runs it, "
                       "later rounds read it from the cache)."]  # fmt: skip

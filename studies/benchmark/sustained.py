@@ -56,11 +56,11 @@ def sustained(setup: Setup, n_trajectories: int = 100_000, chunk_size: int = 102
         pilot = read_pilot(out)
     chosen = study
     if pilot is not None:
-        from quadjax.config.study import Numerics
+        from quadjax.config.study import DEFAULT_SOLVER, Numerics
 
         n = pilot.numerics["base"]
         chosen = study.with_numerics(
-            {"base": Numerics(n["sim.dt"], n["sim.precision"], n.get("sim.solver", "rk4"))}
+            {"base": Numerics(n["sim.dt"], n["sim.precision"], n.get("sim.solver", DEFAULT_SOLVER))}
         )
     evaluator = TrajectoryEvaluator(chosen, jax.local_devices(), chunk_size)
     evaluator.evaluate(0, chunk_size)  # compiles (or loads) the program the sweep ran
