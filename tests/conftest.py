@@ -7,12 +7,19 @@ import tempfile
 os.environ.setdefault("QUADJAX_CPU_DEVICES", "1")
 
 # Most of the suite's time is XLA compiling programs. XLA's CPU loop emitters (its MLIR fusion
-# emitters off, as the tuning gradient's programs run in production) compile this project's
-# programs in about half the time, and every process the suite starts inherits the option.
-# Results move by rounding only: tests/test_runtime.py compares a run under XLA's defaults.
-SUITE_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
-if SUITE_XLA_FLAG not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SUITE_XLA_FLAG}".strip()
+# emitters off, as the tuning gradient's programs run in production), LLVM's optimisation level 1
+# and its expensive passes off compile this project's programs in well under half the time, and
+# every process the suite starts inherits the options. Results move by rounding only:
+# tests/test_runtime.py compares a run under XLA's defaults.
+SUITE_XLA_FLAGS = (
+    "--xla_cpu_use_fusion_emitters=false",
+    "--xla_backend_optimization_level=1",
+    "--xla_llvm_disable_expensive_passes=true",
+)
+_flags = os.environ.get("XLA_FLAGS", "")
+os.environ["XLA_FLAGS"] = " ".join(
+    [_flags, *(f for f in SUITE_XLA_FLAGS if f not in _flags)]
+).strip()
 
 # One persistent compilation cache for the whole test session, shared by the test workers and
 # the command-line processes they start (they inherit the environment): a program compiled by one

@@ -7,6 +7,8 @@ import sys
 
 import numpy as np
 
+from .conftest import SUITE_XLA_FLAGS
+
 
 def python(code: str, **env_vars) -> str:
     """Run ``code`` in a fresh interpreter (JAX not started) and return its last line."""
@@ -79,7 +81,7 @@ def test_command_line_set_up_reads_the_environment(tmp_path):
 
 
 def test_the_suites_xla_option_moves_results_by_rounding_only():
-    """The suite compiles with XLA's loop emitters (tests/conftest.py); users run XLA's defaults.
+    """The suite compiles with XLA options of its own (tests/conftest.py); users run XLA's defaults.
 
     The paper's closed loop, with noise, under both: its trajectory agrees to rounding.
     """
@@ -89,6 +91,6 @@ def test_the_suites_xla_option_moves_results_by_rounding_only():
         "print(json.dumps(np.asarray(ds['X'].values).ravel().tolist()))"
     )
     default = np.array(json.loads(python(code)))
-    suite = np.array(json.loads(python(code, XLA_FLAGS="--xla_cpu_use_fusion_emitters=false")))
+    suite = np.array(json.loads(python(code, XLA_FLAGS=" ".join(SUITE_XLA_FLAGS))))
     assert default.shape == suite.shape and np.all(np.isfinite(default))
     np.testing.assert_allclose(suite, default, rtol=1e-9, atol=1e-12)
