@@ -103,9 +103,12 @@ def _kept_program(build, avals, treedef, digest: str, compiler_options) -> Calla
     )
 
 
-def exported_kernel(study: Study, example_args: tuple, variant: int = 0) -> Callable:
+def exported_kernel(
+    study: Study, example_args: tuple, variant: int = 0, compiler_options: dict | None = None
+) -> Callable:
     """The kernel of the study's ``variant`` as a kept ``jax.export`` module (:func:`kept_module`):
-    ``program(*jax.tree.leaves(args))`` computes ``kernel(*args)``."""
+    ``program(*jax.tree.leaves(args))`` computes ``kernel(*args)``, compiled with XLA's
+    ``compiler_options`` (None: XLA's defaults)."""
     config = study.config
     weights = config.initial_error.weights if config.initial_error is not None else None
     state_weights = config.initial_state.weights if config.initial_state is not None else None
@@ -118,4 +121,6 @@ def exported_kernel(study: Study, example_args: tuple, variant: int = 0) -> Call
         config.seed,
         sub_batch_size(),
     )
-    return kept_module(lambda: make_kernel(study, variant=variant), example_args, identity)
+    return kept_module(
+        lambda: make_kernel(study, variant=variant), example_args, identity, compiler_options
+    )

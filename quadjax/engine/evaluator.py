@@ -28,7 +28,8 @@ class TrajectoryEvaluator:
     program. With ``outputs(result, params)`` (and ``save_trajectory``) the kernel returns
     those instead of the metrics (:func:`~quadjax.engine.kernel.make_kernel`), compiled with
     ``jax.jit``; ``params`` replaces the study's stacked grid parameters (the same PyTree, a
-    leading grid axis).
+    leading grid axis). ``compiler_options``: XLA's options for the kept kernel (None: XLA's
+    defaults).
     """
 
     def __init__(
@@ -40,8 +41,10 @@ class TrajectoryEvaluator:
         outputs: Callable | None = None,
         save_trajectory: bool = False,
         params=None,
+        compiler_options: dict | None = None,
     ):
         self.study, self.spmd = study, spmd
+        self.compiler_options = compiler_options
         self.outputs, self.save_trajectory = outputs, save_trajectory
         self.split = DeviceSplit(devices, per_device_count(chunk_size, len(devices)))
         self.chunk_size = chunk_size
@@ -105,7 +108,7 @@ class TrajectoryEvaluator:
         if variant not in self.executables:
             example = self.split.slices(inputs)[0]
             if self.outputs is None:
-                program = exported_kernel(self.study, example, variant)
+                program = exported_kernel(self.study, example, variant, self.compiler_options)
             else:
                 kernel, treedef = self._kernel(variant), jax.tree.structure(example)
                 program = jax.jit(lambda *leaves: kernel(*jax.tree.unflatten(treedef, leaves)))

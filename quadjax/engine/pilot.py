@@ -57,6 +57,18 @@ METRIC_FLOORS = {
 }
 PRECISION_COST = {64: 1.0, 32: 0.6}  # relative cost of an evaluation in each precision
 PER_PERIOD_EVALUATIONS = 4  # the per-period work, in evaluations of the vector field
+# XLA's options for the pilot's programs, by platform. A pilot runs a few hundred trajectories a
+# program, so compiling is most of its time: on a CPU, XLA's loop emitters with LLVM at level 1
+# and its expensive passes off compile in about half the time (docs/performance.md), and its
+# paired outcomes move by rounding only. A candidate run in chunks of the sweep's own size
+# compiles as the sweep does instead: chosen, its program is the sweep's (compiled once).
+COMPILER_OPTIONS = {
+    "cpu": {
+        "xla_cpu_use_fusion_emitters": False,
+        "xla_backend_optimization_level": 1,
+        "xla_llvm_disable_expensive_passes": True,
+    }
+}
 
 
 def method(name: str):
@@ -459,14 +471,19 @@ def _pilot_study(study: Study, points: np.ndarray, seeds: int, numerics: Numeric
     return pilot.with_numerics({"base": numerics})
 
 
-def _evaluate(study: Study, points, seeds: int, numerics: Numerics, devices, chunk_size):
+def _evaluate(study: Study, points, seeds: int, numerics: Numerics, devices, chunk_size,
+              candidate: bool):  # fmt: skip
     """The pilot's outcomes at ``numerics``, in chunks of at most ``chunk_size`` (no larger than
-    the pilot: a chunk padded far beyond its pairs would be computed in vain)."""
+    the pilot: a chunk padded far beyond its pairs would be computed in vain), compiled with
+    :data:`COMPILER_OPTIONS` unless a ``candidate`` runs in chunks of ``chunk_size`` (the
+    sweep's)."""
     from .evaluator import TrajectoryEvaluator
 
     pilot = _pilot_study(study, points, seeds, numerics)
     size = min(chunk_size, pilot.n_trajectories)
-    return TrajectoryEvaluator(pilot, devices, size).evaluate_all()
+    sweeps_program = candidate and size == chunk_size
+    options = None if sweeps_program else COMPILER_OPTIONS.get(devices[0].platform)
+    return TrajectoryEvaluator(pilot, devices, size, compiler_options=options).evaluate_all()
 
 
 def run_pilot(study: Study, devices, chunk_size: int, log=print) -> PilotResult:
@@ -517,12 +534,12 @@ def run_pilot(study: Study, devices, chunk_size: int, log=print) -> PilotResult:
         noise_std = np.broadcast_to(noise_std, (len(points), seeds))
         log(f"pilot: {label}: the reference ({reference.label()}) on {len(points)} points x "
             f"{seeds} seeds")  # fmt: skip
-        ref = _evaluate(study, points, seeds, reference, devices, chunk_size)
+        ref = _evaluate(study, points, seeds, reference, devices, chunk_size, candidate=False)
         trajectories += pairs
         ok_ref = _successes(study, ref, noise_std)
         numerics[label], reasons[label] = reference, "the reference: no candidate was accepted"
         for candidate in options:
-            cand = _evaluate(study, points, seeds, candidate, devices, chunk_size)
+            cand = _evaluate(study, points, seeds, candidate, devices, chunk_size, candidate=True)
             trajectories += pairs
             ok_cand = _successes(study, cand, noise_std)
             row = compare(label, reference, candidate, relative_cost(candidate, reference, period),

@@ -119,7 +119,7 @@ def sections(args, setup: Setup) -> dict:
         "designs": lambda: designs(setup, 64 if quick else 1024),
         "kernel_profile": lambda: kernel_profile(setup, 64 if quick else 1024),
         "sustained": lambda: sustained(setup, 4096 if quick else 100_000),
-        "compile": lambda: compile_times(setup),
+        "compile": lambda: compile_times(setup, piloted=2048 if quick else 10_000),
         "demo": lambda: demo_times(4 if quick else None),
         "memory": lambda: (
             [sweep_memory(1000, horizon)]

@@ -85,6 +85,12 @@ def markdown(report) -> str:
                   f"{c['cold']['first_result_s']:.1f} s ({c['cold']['total_s']:.1f} s); warm, persistent "
                   f"cache filled {c['warm']['first_result_s']:.1f} s ({c['warm']['total_s']:.1f} s). "
                   f"A process that imports quadjax.cli alone takes {c['import_s']:.1f} s.", ""]  # fmt: skip
+        if c.get("piloted"):
+            p = c["piloted"]
+            share = (p["pilot_s"] or 0) / p["total_s"]
+            lines += [f"A default sweep of {p['n_trajectories']} trajectories in a fresh process with an "
+                      f"empty cache: {p['total_s']:.1f} s, its pilot's {p['pilot_s'] or 0:.1f} s "
+                      f"({p['pilot_trajectories']} trajectories) included: {share:.0%} of the whole.", ""]  # fmt: skip
     if report.get("demo"):
         d = report["demo"]
         seeds = (

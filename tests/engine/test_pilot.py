@@ -350,12 +350,31 @@ def test_the_pilot_pairs_the_studys_own_trajectories(piloted, tmp_path):
     full = study()
     points = pilot.pilot_points(full, 0, 2)
     np.testing.assert_array_equal(points, [0, 1])
-    ours = pilot._evaluate(full, points, 16, Numerics(0.01, 64, "heun"), _devices(), CHUNK)
+    heun = Numerics(0.01, 64, "heun")
+    ours = pilot._evaluate(full, points, 16, heun, _devices(), CHUNK, candidate=True)
     at_10ms = load_study(STUDY, [*SHORT, "sim.dt=0.01", "sim.precision=64", "sim.solver=heun"])
     run_sweep(at_10ms, tmp_path / "10ms", chunk_size=CHUNK, progress=False)
     swept = xr.open_zarr(tmp_path / "10ms" / "results.zarr").load()
     for name in ("position_rms_window", "peak_tilt", "diverged"):
         np.testing.assert_array_equal(ours[name], swept[name].values[:, :16])
+
+
+@shares_the_sweep
+def test_the_reference_compiles_with_the_pilots_options_and_agrees_to_rounding(piloted):
+    """The pilot's reference run is compiled with XLA options of its own (it is never the
+    sweep's program); its outcomes agree with the same run compiled as the sweep's."""
+    from quadjax.engine import compile as kept
+
+    full = study()
+    reference = full.scenario_numerics(0)
+    points = pilot.pilot_points(full, 0, 2)
+    options = repr(sorted(pilot.COMPILER_OPTIONS["cpu"].items()))
+    fast = pilot._evaluate(full, points, 16, reference, _devices(), CHUNK, candidate=False)
+    assert any(memo[1] == options for memo in kept._KEPT)  # a program of the pilot's options
+    default = pilot._evaluate(full, points, 16, reference, _devices(), CHUNK, candidate=True)
+    assert np.array_equal(fast["diverged"], default["diverged"])
+    for name in ("position_rms_window", "estimation_rms_position", "peak_tilt"):
+        np.testing.assert_allclose(fast[name], default[name], rtol=1e-9, err_msg=name)
 
 
 @shares_the_sweep
