@@ -24,7 +24,14 @@ COUNTED = ("pairs", "ref_only", "candidate_only", "extra_divergences", "accepted
 
 
 def row_key(row: dict) -> tuple:
-    return row["variant"], row.get("solver", "rk4"), row["dt"], row["precision"]
+    return row["variant"], row["solver"], row["dt"], row["precision"]
+
+
+def choices(numerics: dict) -> dict:
+    """A pilot's chosen numerics per variant, the method spelled out (older files omit it)."""
+    from quadjax.config.study import DEFAULT_SOLVER
+
+    return {label: {"sim.solver": DEFAULT_SOLVER, **n} for label, n in numerics.items()}
 
 
 def check(name: str, devices) -> dict:
@@ -33,12 +40,12 @@ def check(name: str, devices) -> dict:
     from quadjax.config.study import load_study
     from quadjax.engine import pilot
 
-    shipped = json.loads((ROOT / "results" / name / "pilot.json").read_text())
+    shipped = pilot.read_pilot(ROOT / "results" / name)
     start = time.perf_counter()
     result = pilot.run_pilot(load_study(ROOT / "configs" / f"{name}.yaml"), devices, 1024,
                              log=lambda line: None)  # fmt: skip
     seconds = time.perf_counter() - start
-    old = {row_key(row): row for row in shipped["rows"]}
+    old = {row_key(row): row for row in map(asdict, shipped.rows)}
     differences, shift_change = [], 0.0
     for row in map(asdict, result.rows):
         before = old.get(row_key(row))
@@ -50,12 +57,9 @@ def check(name: str, devices) -> dict:
         for metric, now in row["metric_shifts"].items():
             was = before["metric_shifts"].get(metric, [float("nan")] * 2)
             shift_change = max(shift_change, *(abs(a - b) for a, b in zip(now, was)))
-    chosen = {label: {key: value for key, value in numerics.items()
-                      if key != "sim.solver" or value != "rk4"}
-              for label, numerics in result.numerics.items()}  # fmt: skip
     return {
         "study": name,
-        "same_choice": chosen == shipped["numerics"],
+        "same_choice": choices(result.numerics) == choices(shipped.numerics),
         "rows": len(result.rows),
         "differences": differences,
         "largest_shift_change": shift_change,
